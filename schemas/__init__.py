@@ -1,0 +1,57 @@
+"""Message types, topic table, JSON codec and MCAP I/O of telesocial."""
+
+from schemas.codec import decode, encode, json_schema, type_for, validate
+from schemas.errors import SchemaError
+from schemas.messages import (
+    MESSAGE_TYPES,
+    Detection,
+    Detections,
+    EStop,
+    Feedback,
+    Header,
+    Message,
+    Odometry,
+    PersonTruth,
+    PolicyStatus,
+    Pose,
+    SafetyStatus,
+    SimTruth,
+    TargetSelection,
+    Track,
+    Tracks,
+    TrialEvent,
+    Twist,
+)
+from schemas.topics import TOPICS, Qos, Topic, key, topic
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "TOPICS",
+    "Detection",
+    "Detections",
+    "EStop",
+    "Feedback",
+    "Header",
+    "Message",
+    "Odometry",
+    "PersonTruth",
+    "PolicyStatus",
+    "Pose",
+    "Qos",
+    "SafetyStatus",
+    "SchemaError",
+    "SimTruth",
+    "TargetSelection",
+    "Topic",
+    "TrialEvent",
+    "Track",
+    "Tracks",
+    "Twist",
+    "decode",
+    "encode",
+    "json_schema",
+    "key",
+    "topic",
+    "type_for",
+    "validate",
+]

@@ -1,0 +1,82 @@
+"""JSON codec for wire messages: strict decode, validated encode, JSON Schema.
+
+JSON rather than a binary format so that any Zenoh client, in any language,
+can read and write telesocial topics; msgspec keeps it fast and strict.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from typing import Any, TypeVar
+
+import msgspec
+
+from schemas.errors import SchemaError
+from schemas.messages import MESSAGE_TYPES, Message
+
+M = TypeVar("M", bound=Message)
+
+_encoder = msgspec.json.Encoder()
+
+
+@cache
+def _decoder(message_type: type[M]) -> msgspec.json.Decoder[M]:
+    return msgspec.json.Decoder(message_type)
+
+
+def validate(message: M) -> M:
+    """Check every field of `message` against its type; raise SchemaError.
+
+    Python construction does not validate, and JSON encoding would turn NaN
+    into null, so a bad value is caught here, at the sender, naming the field.
+    """
+    kind = type(message)
+    try:
+        return msgspec.convert(msgspec.to_builtins(message), kind)
+    except (msgspec.ValidationError, TypeError, ValueError) as exc:
+        raise SchemaError.from_msgspec(kind.schema_name, exc) from None
+
+
+def encode(message: Message, *, check: bool = True) -> bytes:
+    """Encode to JSON bytes, validating first unless `check` is False."""
+    if check:
+        validate(message)
+    return _encoder.encode(message)
+
+
+def decode(data: bytes | bytearray | memoryview, message_type: type[M]) -> M:
+    """Decode JSON bytes into `message_type`; anything else raises SchemaError."""
+    try:
+        return _decoder(message_type).decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise SchemaError.from_msgspec(message_type.schema_name, exc) from None
+    except (TypeError, ValueError, RecursionError) as exc:
+        # Not bytes at all, or input pathological enough to trip the parser.
+        raise SchemaError(message_type.schema_name, "", str(exc) or type(exc).__name__) from None
+
+
+def type_for(schema_name: str) -> type[Message]:
+    """The message type of a schema name; SchemaError names the known ones."""
+    try:
+        return MESSAGE_TYPES[schema_name]
+    except KeyError:
+        known = ", ".join(sorted(MESSAGE_TYPES))
+        raise SchemaError(schema_name, "", f"unknown schema; known: {known}") from None
+
+
+@cache
+def _json_schema(message_type: type[Message]) -> dict[str, Any]:
+    schema = msgspec.json.schema(message_type)
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["$id"] = message_type.schema_name
+    schema["title"] = message_type.schema_name
+    return schema
+
+
+def json_schema(message_type: type[Message]) -> dict[str, Any]:
+    """A self-contained JSON Schema document (draft 2020-12) for the type."""
+    return dict(_json_schema(message_type))
+
+
+def json_schema_bytes(message_type: type[Message]) -> bytes:
+    return _encoder.encode(_json_schema(message_type))

@@ -1,0 +1,35 @@
+"""The one error a decoder or validating encoder raises."""
+
+from __future__ import annotations
+
+import re
+
+_PATH = re.compile(r"at `\$(?P<path>[^`]*)`")
+
+
+class SchemaError(ValueError):
+    """Bytes or a value that do not fit a message type.
+
+    `field` is the JSON path of the offending field ("header.stamp",
+    "tracks[0].rho"), "" for the message as a whole (not JSON, wrong top-level
+    type, wrong encoding). `type_name` is the schema name that was expected.
+    """
+
+    def __init__(self, type_name: str, field: str, reason: str) -> None:
+        self.type_name = type_name
+        self.field = field
+        self.reason = reason
+        where = f" field `{field}`" if field else ""
+        super().__init__(f"{type_name}{where}: {reason}")
+
+    @classmethod
+    def from_msgspec(cls, type_name: str, exc: Exception) -> SchemaError:
+        text = str(exc)
+        match = _PATH.search(text)
+        field = match.group("path").lstrip(".") if match else ""
+        reason = _PATH.sub("", text).rstrip(" -")
+        # msgspec names an unknown or missing field in the text, not in the path.
+        unknown = re.search(r"(?:unknown|missing required) field `([^`]*)`", text)
+        if unknown:
+            field = f"{field}.{unknown.group(1)}" if field else unknown.group(1)
+        return cls(type_name, field, reason)

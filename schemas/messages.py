@@ -1,0 +1,239 @@
+"""Every message type that travels on telesocial's Zenoh topics.
+
+Frames and units (DESIGN.md): robot frame x forward, y left; angles in radians,
+counter-clockwise, 0 = straight ahead; metres, seconds, m/s, rad/s.
+
+Structs are strict: unknown fields are an error, numbers that must be finite are
+declared `Finite` (a bound of 1e12 rejects NaN and ±inf, and no physical
+quantity of a room-scale robot comes near it). Construction in Python does not
+validate; `schemas.codec.encode` does, so a bad value never reaches the wire.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+
+#: A float that must be finite. The bound is what rejects NaN (every comparison
+#: with NaN is false) and ±inf, on decode and on validated encode.
+Finite = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=1e12)]
+Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+Count = Annotated[int, msgspec.Meta(ge=0)]
+#: Bounded strings keep a malformed message from carrying megabytes of text.
+Name = Annotated[str, msgspec.Meta(max_length=256)]
+Text = Annotated[str, msgspec.Meta(max_length=4096)]
+
+
+class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Base of every wire message; `schema_name` travels in the Zenoh encoding."""
+
+    schema_name: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.schema_name = f"telesocial.{cls.__name__}"
+
+
+class Header(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """Stamp in seconds (sim time in simulation), per-publisher sequence, frame."""
+
+    stamp: NonNegative = 0.0
+    seq: Count = 0
+    frame: Name = "base_link"
+
+
+class Detection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """One detected person, a point in the header's frame."""
+
+    x: Finite
+    y: Finite
+    confidence: Unit = 1.0
+
+
+class Detections(Message):
+    """One sensor frame of people detections (laser or RGB-D)."""
+
+    header: Header
+    sensor: Literal["laser", "rgbd"]
+    detections: list[Detection] = []
+
+
+class Odometry(Message):
+    """Pose of the base in the odom frame and its body velocity."""
+
+    header: Header
+    x: Finite
+    y: Finite
+    theta: Finite
+    v: Finite = 0.0
+    omega: Finite = 0.0
+
+
+class Twist(Message):
+    """A velocity command, attributable to whoever produced it.
+
+    `source` is the producer ("pilot", "policy", "safety", ...); policies add
+    their name and artifact hash; safety lists the limits it applied.
+    """
+
+    header: Header
+    v: Finite
+    omega: Finite
+    source: Name
+    policy: Name = ""
+    artifact: Name = ""
+    limits: list[Name] = []
+
+
+class TargetSelection(Message):
+    """The pilot's choice of primary interaction target: a track id or a point.
+
+    A point is in the header's frame. Both absent clears the selection.
+    """
+
+    header: Header
+    track_id: Count | None = None
+    x: Finite | None = None
+    y: Finite | None = None
+
+
+class Track(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """One tracked person: the paper's polar observation plus Cartesian state."""
+
+    id: Count
+    rho: NonNegative
+    phi: Finite
+    rho_dot: Finite
+    phi_dot: Finite
+    x: Finite
+    y: Finite
+    vx: Finite
+    vy: Finite
+    confidence: Unit
+    age: NonNegative
+    is_target: bool = False
+
+
+class Tracks(Message):
+    """Every confirmed track at one instant, in the robot frame."""
+
+    header: Header
+    tracks: list[Track] = []
+    target_id: Count | None = None
+
+
+class PolicyStatus(Message):
+    """What the policy service runs, how fast, and what went wrong."""
+
+    header: Header
+    active: Name
+    active_artifact: Name = ""
+    shadow: Name = ""
+    shadow_artifact: Name = ""
+    shadow_divergence: NonNegative | None = None
+    ticks: Count = 0
+    latency_p50_ms: NonNegative = 0.0
+    latency_p99_ms: NonNegative = 0.0
+    overruns: Count = 0
+    errors: Count = 0
+    last_swap: Text = ""
+    last_error: Text = ""
+
+
+class SafetyStatus(Message):
+    """The limiter's state, why it limited, and its counters."""
+
+    header: Header
+    state: Literal["idle", "ok", "limiting", "stopping", "stopped", "estop"]
+    source: Name = ""
+    reasons: list[Name] = []
+    estop_latched: bool = False
+    nearest_person: NonNegative | None = None
+    counters: dict[Name, Count] = {}
+
+
+class EStop(Message):
+    """Engage (or, where the sender is allowed, reset) the safety latch."""
+
+    header: Header
+    engage: bool = True
+    reason: Text = ""
+    origin: Name = ""
+
+
+Scalar = str | int | Finite | bool
+
+
+class TrialEvent(Message):
+    """Something that happened in a trial: a swap, a start, an annotation."""
+
+    header: Header
+    kind: Name
+    message: Text = ""
+    data: dict[Name, Scalar] = {}
+
+
+class Feedback(Message):
+    """The remote visitor's button: pressed on bad behaviour, then released."""
+
+    header: Header
+    pressed: bool
+    visitor: Name = ""
+    note: Text = ""
+
+
+class Pose(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    x: Finite
+    y: Finite
+    theta: Finite = 0.0
+
+
+class PersonTruth(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """A simulated person as it really is, in the world frame."""
+
+    id: Count
+    x: Finite
+    y: Finite
+    theta: Finite = 0.0
+    vx: Finite = 0.0
+    vy: Finite = 0.0
+    group: Count | None = None
+    role: Literal["target", "member", "bystander", "confederate", "walker"] = "member"
+
+
+class SimTruth(Message):
+    """Ground truth of the simulated world, for the expert and evaluation only."""
+
+    header: Header
+    task: Name
+    robot: Pose
+    episode: Count = 0
+    robot_v: Finite = 0.0
+    robot_omega: Finite = 0.0
+    people: list[PersonTruth] = []
+    target_id: Count | None = None
+    goal: Pose | None = None
+    wizard_action: Name = ""
+    collision: bool = False
+
+
+#: Every wire type by its schema name, the name carried in the Zenoh encoding
+#: and in MCAP schema records.
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    t.schema_name: t
+    for t in (
+        Detections,
+        Odometry,
+        Twist,
+        TargetSelection,
+        Tracks,
+        PolicyStatus,
+        SafetyStatus,
+        EStop,
+        TrialEvent,
+        Feedback,
+        SimTruth,
+    )
+}

@@ -1,0 +1,114 @@
+"""The topic table: every key under the robot prefix, its type and its QoS.
+
+Keys here are relative; `key(robot, name)` puts them under a robot prefix so
+several robots can share one Zenoh network.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Literal
+
+from schemas.messages import (
+    Detections,
+    EStop,
+    Feedback,
+    Message,
+    Odometry,
+    PolicyStatus,
+    SafetyStatus,
+    SimTruth,
+    TargetSelection,
+    Tracks,
+    TrialEvent,
+    Twist,
+)
+
+DEFAULT_ROBOT = "robot"
+ROBOT_ENV = "TELESOCIAL_ROBOT"
+
+Priority = Literal["real_time", "interactive_high", "data", "background"]
+
+
+@dataclass(frozen=True)
+class Qos:
+    """Zenoh QoS of a topic. Commands are real-time and express (no batching)."""
+
+    priority: Priority = "data"
+    express: bool = False
+    # Commands block rather than drop when the network is congested: a lost
+    # stop is worse than a late one. Bulk data drops instead.
+    block_when_congested: bool = False
+
+
+COMMAND = Qos(priority="real_time", express=True, block_when_congested=True)
+CONTROL = Qos(priority="interactive_high", express=True)
+SENSOR = Qos(priority="data")
+STATUS = Qos(priority="background")
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: type[Message]
+    qos: Qos
+    rate: str
+    doc: str
+
+
+TOPICS: dict[str, Topic] = {
+    t.name: t
+    for t in (
+        Topic("sensors/laser", Detections, SENSOR, "10 Hz", "laser people detections"),
+        Topic("sensors/rgbd", Detections, SENSOR, "10 Hz", "RGB-D people detections"),
+        Topic("base/odom", Odometry, SENSOR, "10-50 Hz", "odometry of the base"),
+        Topic("pilot/cmd_vel", Twist, COMMAND, "10 Hz when piloting", "pilot teleop; the labels"),
+        Topic("pilot/target", TargetSelection, CONTROL, "on change", "primary target choice"),
+        Topic("perception/tracks", Tracks, SENSOR, "per sensor frame", "tracked people"),
+        Topic("policy/cmd_vel", Twist, COMMAND, "per tracks msg", "active policy's command"),
+        Topic("policy/shadow/cmd_vel", Twist, SENSOR, "per tracks msg", "shadow policy"),
+        Topic("policy/status", PolicyStatus, STATUS, "1 Hz + on change", "policy service"),
+        Topic("safety/estop", EStop, COMMAND, "on event", "engage the e-stop latch"),
+        Topic("base/cmd_vel", Twist, COMMAND, "20 Hz, never silent", "what the base executes"),
+        Topic("safety/status", SafetyStatus, STATUS, "5 Hz + on change", "limiter state"),
+        Topic("trial/event", TrialEvent, CONTROL, "on event", "trial annotations"),
+        Topic("trial/feedback", Feedback, CONTROL, "on press/release", "visitor's button"),
+        Topic("sim/truth", SimTruth, SENSOR, "10 Hz", "simulation ground truth"),
+    )
+}
+
+#: Queryables (JSON request in, JSON reply out), relative to the robot prefix.
+QUERYABLES = ("policy/control", "recorder/control", "safety/control", "sim/control")
+ALIVE = "alive"
+#: Every node answers its counters here (runtime-internal, not a published topic).
+NODE_STATS = "node/{service}/stats"
+
+
+def default_robot() -> str:
+    return os.environ.get(ROBOT_ENV, DEFAULT_ROBOT)
+
+
+def validate_robot(robot: str) -> str:
+    if not robot or any(c in robot for c in "/*$?#") or robot != robot.strip():
+        raise ValueError(f"robot prefix {robot!r} must be one non-empty key chunk, no / * $ ? #")
+    return robot
+
+
+def key(robot: str, name: str) -> str:
+    """The full Zenoh key of a relative topic or queryable name."""
+    return f"{robot}/{name}"
+
+
+def relative(robot: str, full_key: str) -> str | None:
+    """The topic name of a full key under `robot`, or None if it is elsewhere."""
+    prefix = f"{robot}/"
+    return full_key[len(prefix) :] if full_key.startswith(prefix) else None
+
+
+def topic(name: str) -> Topic:
+    """The table entry of a relative key; KeyError lists the known keys."""
+    try:
+        return TOPICS[name]
+    except KeyError:
+        raise KeyError(f"unknown topic {name!r}; known: {', '.join(TOPICS)}") from None
