@@ -6,6 +6,7 @@ can read and write telesocial topics; msgspec keeps it fast and strict.
 
 from __future__ import annotations
 
+import copy
 from functools import cache
 from typing import Any, TypeVar
 
@@ -74,9 +75,14 @@ def _json_schema(message_type: type[Message]) -> dict[str, Any]:
 
 
 def json_schema(message_type: type[Message]) -> dict[str, Any]:
-    """A self-contained JSON Schema document (draft 2020-12) for the type."""
-    return dict(_json_schema(message_type))
+    """A self-contained JSON Schema document (draft 2020-12) for the type.
+
+    A deep copy: the cached document is also what MCAP schema records carry,
+    so a caller editing the result must not change them.
+    """
+    return copy.deepcopy(_json_schema(message_type))
 
 
 def json_schema_bytes(message_type: type[Message]) -> bytes:
+    """The JSON Schema document as compact JSON bytes, e.g. for an MCAP schema record."""
     return _encoder.encode(_json_schema(message_type))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 
 _PATH = re.compile(r"at `\$(?P<path>[^`]*)`")
+#: msgspec words a bad object key (too long, say) as "at `key` in `$.data`".
+_KEY_PATH = re.compile(r"at `key` in `\$(?P<path>[^`]*)`")
 
 
 class SchemaError(ValueError):
@@ -28,6 +30,10 @@ class SchemaError(ValueError):
         match = _PATH.search(text)
         field = match.group("path").lstrip(".") if match else ""
         reason = _PATH.sub("", text).rstrip(" -")
+        key = None if match else _KEY_PATH.search(text)
+        if key:
+            field = key.group("path").lstrip(".")
+            reason = _KEY_PATH.sub("", text).rstrip(" -") + " (an object key)"
         # msgspec names an unknown or missing field in the text, not in the path.
         unknown = re.search(r"(?:unknown|missing required) field `([^`]*)`", text)
         if unknown:

@@ -98,6 +98,11 @@ class TargetSelection(Message):
     x: Finite | None = None
     y: Finite | None = None
 
+    def __post_init__(self) -> None:
+        # msgspec runs this on decode and validation too: a half point is refused.
+        if (self.x is None) != (self.y is None):
+            raise ValueError("a target point needs both x and y")
+
 
 class Track(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """One tracked person: the paper's polar observation plus Cartesian state."""
@@ -163,7 +168,7 @@ class EStop(Message):
     origin: Name = ""
 
 
-Scalar = str | int | Finite | bool
+Scalar = Text | int | Finite | bool
 
 
 class TrialEvent(Message):

@@ -1,0 +1,181 @@
+"""`telesocial`: the one command a user types. Subcommands stay thin; logic lives in modules."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import msgspec
+
+from schemas.codec import decode, json_schema
+from schemas.errors import SchemaError
+from schemas.messages import MESSAGE_TYPES
+from schemas.topics import QUERYABLES, TOPICS, relative
+from telesocial.logs import setup_logging
+from telesocial.monitor import TopModel, render_top
+from telesocial.node import Node, RawSample
+from telesocial.zenoh_config import add_zenoh_args, zenoh_args
+
+
+def _client_node(ns: argparse.Namespace, tool: str) -> Node:
+    """A CLI tool's node: no liveliness token, so it never shows up as a service."""
+    try:
+        args = zenoh_args(ns)
+    except ValueError as exc:
+        raise SystemExit(f"telesocial {tool}: {exc}") from None
+    return Node(f"{tool}-{os.getpid()}", args, announce=False, open_timeout=ns.open_timeout)
+
+
+def _add_client_args(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_args(parser)
+    parser.add_argument(
+        "--open-timeout", type=float, default=10.0, help="seconds to wait for the router"
+    )
+
+
+# -- top -----------------------------------------------------------------
+
+
+def cmd_top(ns: argparse.Namespace) -> int:
+    with _client_node(ns, "top") as node:
+        model = TopModel(node.robot)
+        node.subscribe_raw(
+            node.key("**"), lambda raw: model.on_sample(raw.key, raw.payload, raw.received)
+        )
+        node.watch_alive(model.on_alive)
+
+        def poll_stats() -> None:
+            for reply in node.query("node/*/stats", timeout=min(0.8, ns.interval)):
+                service = reply.data.get("service")
+                if reply.ok and isinstance(service, str):
+                    model.on_node_stats(service, reply.data)
+
+        if ns.once is not None:
+            node.run(ns.once)
+            poll_stats()
+            snap = model.snapshot()
+            print(json.dumps(snap, indent=2) if ns.json else render_top(snap))
+            return 0
+        tty = sys.stdout.isatty()
+        while not node.stopping:
+            poll_stats()
+            snap = model.snapshot()
+            text = json.dumps(snap) if ns.json else render_top(snap)
+            # Clear and redraw on a terminal; plain successive frames otherwise.
+            print(("\x1b[H\x1b[2J" if tty and not ns.json else "") + text, flush=True)
+            node.run(ns.interval)
+    return 0
+
+
+# -- echo ----------------------------------------------------------------
+
+
+def cmd_echo(ns: argparse.Namespace) -> int:
+    counts = {"shown": 0, "rejected": 0}
+    with _client_node(ns, "echo") as node:
+
+        def show(raw: RawSample) -> None:
+            name = relative(node.robot, raw.key) or raw.key
+            spec = TOPICS.get(name)
+            if spec is None:
+                body = raw.payload.decode("utf-8", "replace")
+            else:
+                try:
+                    body = msgspec.json.encode(decode(raw.payload, spec.type)).decode()
+                except SchemaError as exc:
+                    counts["rejected"] += 1
+                    print(f"REJECTED {name}: {exc}", file=sys.stderr, flush=True)
+                    return
+            counts["shown"] += 1
+            print(body if ns.no_key else f"{name} {body}", flush=True)
+            if ns.count and counts["shown"] >= ns.count:
+                node.stop()
+
+        node.subscribe_raw(node.key(ns.key), show)
+        node.run(ns.timeout)
+    print(f"echo: {counts['shown']} messages, {counts['rejected']} rejected", file=sys.stderr)
+    return 0 if counts["shown"] or not ns.count else 1
+
+
+# -- schemas / topics ----------------------------------------------------
+
+
+def cmd_schemas(ns: argparse.Namespace) -> int:
+    out = Path(ns.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, kind in MESSAGE_TYPES.items():
+        (out / f"{name}.json").write_text(json.dumps(json_schema(kind), indent=2) + "\n")
+    print(f"wrote {len(MESSAGE_TYPES)} JSON Schemas to {out}")
+    return 0
+
+
+def cmd_topics(_ns: argparse.Namespace) -> int:
+    print(f"{'KEY (under <robot>/)':<24} {'TYPE':<28} {'QOS':<18} RATE")
+    for t in TOPICS.values():
+        qos = t.qos.priority + (" express" if t.qos.express else "")
+        print(f"{t.name:<24} {t.type.schema_name:<28} {qos:<18} {t.rate}")
+    print("\nqueryables: " + ", ".join(QUERYABLES) + "; node/<service>/stats")
+    return 0
+
+
+# -- parser --------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from telesocial.launcher import add_up_args, up_main
+
+    parser = argparse.ArgumentParser(
+        prog="telesocial", description="Zenoh runtime for a social telepresence robot"
+    )
+    parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING, ERROR")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    up = sub.add_parser("up", help="run compose.yaml's services locally with a Zenoh router")
+    add_up_args(up)
+    up.set_defaults(func=up_main)
+
+    top = sub.add_parser("top", help="live services and topics (rate, age, rejections)")
+    _add_client_args(top)
+    top.add_argument("--interval", type=float, default=1.0, help="refresh period, s")
+    top.add_argument(
+        "--once", type=float, metavar="SECONDS", help="listen this long, print once, exit"
+    )
+    top.add_argument("--json", action="store_true", help="JSON instead of a table")
+    top.set_defaults(func=cmd_top)
+
+    echo = sub.add_parser("echo", help="print decoded messages of a key (wildcards allowed)")
+    echo.add_argument("key", help="key under the robot prefix, e.g. policy/cmd_vel or '**'")
+    _add_client_args(echo)
+    echo.add_argument("--count", type=int, default=0, help="exit after N messages")
+    echo.add_argument("--timeout", type=float, default=None, help="exit after S seconds")
+    echo.add_argument("--no-key", action="store_true", help="print the JSON body only")
+    echo.set_defaults(func=cmd_echo)
+
+    schemas = sub.add_parser("schemas", help="export the JSON Schema of every message type")
+    schemas.add_argument("--out", default="schemas/json", help="output folder")
+    schemas.set_defaults(func=cmd_schemas)
+
+    topics = sub.add_parser("topics", help="print the topic table")
+    topics.set_defaults(func=cmd_topics)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    setup_logging(ns.log_level or ("WARNING" if ns.command in ("top", "echo") else None))
+    try:
+        return int(ns.func(ns) or 0)
+    except ConnectionError as exc:
+        print(f"telesocial {ns.command}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

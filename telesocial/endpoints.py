@@ -1,0 +1,370 @@
+"""The declared things of a Node: publishers, subscriptions, queryables, liveliness watches.
+
+Each one that receives runs the same pattern: Zenoh's callback thread only
+copies the sample into a bounded Inbox; decoding and the user's handler run on
+a worker thread of that endpoint. Zenoh runs every callback of a session on a
+few shared threads, so a handler that took 100 ms there would delay every
+other subscriber of the process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from schemas.codec import decode, encode
+from schemas.errors import SchemaError
+from schemas.messages import Message
+from schemas.topics import Topic
+from telesocial.inbox import Inbox
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
+T = TypeVar("T")
+
+_PRIORITY = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "interactive_high": zenoh.Priority.INTERACTIVE_HIGH,
+    "data": zenoh.Priority.DATA,
+    "background": zenoh.Priority.BACKGROUND,
+}
+
+#: How long a worker waits between looks at the stop flag.
+_POLL = 0.1
+
+
+def encoding_for(message_type: type[Message]) -> zenoh.Encoding:
+    """JSON, with the schema name, so any Zenoh client knows what it holds."""
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(message_type.schema_name)
+
+
+def _schema_of(encoding: str) -> str:
+    """'application/json;telesocial.Twist' -> 'telesocial.Twist' ('' if none)."""
+    return encoding.partition(";")[2]
+
+
+class _RateLimitedLog:
+    """Log the first few occurrences of a problem, then every 100th."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def __call__(self, level: int, msg: str, *args: object) -> None:
+        self.count += 1
+        if self.count <= 5 or self.count % 100 == 0:
+            log.log(level, msg + " (%d so far)", *args, self.count)
+
+
+@dataclass(frozen=True)
+class RawSample:
+    """A sample as it came off Zenoh, for wildcard consumers (monitor, recorder)."""
+
+    key: str
+    payload: bytes
+    encoding: str
+    received: float  # time.time() when the callback saw it
+
+
+@dataclass(frozen=True)
+class QueryReply:
+    key: str
+    ok: bool
+    data: dict[str, Any]
+
+
+def parse_reply(key_expr: str, payload: zenoh.ZBytes, ok: bool) -> QueryReply:
+    raw = payload.to_bytes()
+    try:
+        data = json.loads(raw)
+    except ValueError:
+        data = {"error": f"reply is not JSON: {raw[:200]!r}"}
+        ok = False
+    if not isinstance(data, dict):
+        data = {"value": data}
+    return QueryReply(key_expr, ok, data)
+
+
+class Publisher(Generic[M]):
+    """Publishes one topic's messages, validated, with QoS from the topic table."""
+
+    def __init__(self, session: zenoh.Session, full_key: str, spec: Topic) -> None:
+        self.key = full_key
+        self.type: type[M] = spec.type  # type: ignore[assignment]
+        self._zenoh = session.declare_publisher(
+            full_key,
+            encoding=encoding_for(spec.type),
+            priority=_PRIORITY[spec.qos.priority],
+            express=spec.qos.express,
+            congestion_control=(
+                zenoh.CongestionControl.BLOCK
+                if spec.qos.block_when_congested
+                else zenoh.CongestionControl.DROP
+            ),
+        )
+        self._lock = threading.Lock()
+        self.seq = 0
+        self.sent = 0
+        self.rejected = 0
+        self.discarded = 0
+        self._closed = False
+
+    def publish(self, message: M) -> None:
+        """Stamp the per-publisher sequence number, validate, and put.
+
+        A message that fails validation raises SchemaError (naming the field)
+        and is counted; it never reaches the wire. After `undeclare` (the node is
+        closing) a publish is discarded and counted, not an error: handlers
+        still finishing their last message must not fail because of shutdown.
+        """
+        if not isinstance(message, self.type):
+            self.rejected += 1
+            raise SchemaError(
+                self.type.schema_name, "", f"got a {type(message).__name__} for {self.key}"
+            )
+        with self._lock:
+            if self._closed:
+                self.discarded += 1
+                return
+            message.header.seq = self.seq
+            try:
+                payload = encode(message)
+            except SchemaError:
+                self.rejected += 1
+                raise
+            self.seq += 1
+            self._zenoh.put(payload)
+            self.sent += 1
+
+    def stats(self) -> dict[str, int]:
+        return {"sent": self.sent, "rejected": self.rejected, "discarded": self.discarded}
+
+    def undeclare(self, timeout: float = 0.5) -> None:
+        # Under the lock: zenoh refuses to undeclare a publisher mid-put. A put
+        # blocked for longer (congestion) is left to session.close().
+        if not self._lock.acquire(timeout=timeout):
+            log.warning("%s: a put is still in progress; leaving it to session close", self.key)
+            return
+        try:
+            self._closed = True
+            self._zenoh.undeclare()
+        finally:
+            self._lock.release()
+
+
+class _Worker(Generic[T]):
+    """An Inbox fed by a Zenoh callback and emptied by a thread of its own."""
+
+    key: str
+    _zenoh: Any  # the zenoh subscriber or queryable feeding the inbox
+
+    def __init__(self, capacity: int, stop: threading.Event, threaded: bool) -> None:
+        self.inbox: Inbox[T] = Inbox(capacity)
+        self._stop = stop
+        self.handled = 0
+        self.rejected = 0
+        self.errors = 0
+        self._warn_error = _RateLimitedLog()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            name = f"{type(self).__name__}-{self.key}"
+            self._thread = threading.Thread(target=self._work, name=name, daemon=True)
+            self._thread.start()
+
+    def _process(self, item: T) -> None:
+        raise NotImplementedError
+
+    def _work(self) -> None:
+        while not (self._stop.is_set() or self.inbox.closed):
+            item = self.inbox.get(timeout=_POLL)
+            if item is None:
+                continue
+            try:
+                self._process(item)
+            except Exception:
+                self.errors += 1
+                self._warn_error(logging.ERROR, "handler for %s failed", self.key)
+                log.debug("handler traceback", exc_info=True)
+
+    def join(self, timeout: float) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            self._thread.join(timeout)
+
+    def stats(self) -> dict[str, int]:
+        return {
+            "received": self.inbox.received,
+            "dropped": self.inbox.dropped,
+            "rejected": self.rejected,
+            "handled": self.handled,
+            "errors": self.errors,
+            "queued": len(self.inbox),
+        }
+
+    def undeclare(self) -> None:
+        """Stop the feed; items still queued are dropped (queries time out)."""
+        self._zenoh.undeclare()
+        self.inbox.close()
+
+
+def _raw(sample: zenoh.Sample) -> RawSample:
+    # On Zenoh's thread: copy out, nothing more.
+    return RawSample(
+        str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), time.time()
+    )
+
+
+class Subscription(_Worker[RawSample], Generic[M]):
+    """One subscription: Zenoh callback → Inbox → decode → handler on a worker.
+
+    With no handler it is pulled instead: `recv()` or `latest()` decode on the
+    caller's thread. Either way rejected messages are counted and logged, drops
+    from a full inbox are counted, and the handler's own errors are counted.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        full_key: str,
+        message_type: type[M],
+        handler: Callable[[M], object] | None,
+        capacity: int,
+        stop: threading.Event,
+    ) -> None:
+        self.key = full_key
+        self.type = message_type
+        self._handler = handler
+        self._warn_reject = _RateLimitedLog()
+        super().__init__(capacity, stop, threaded=handler is not None)
+        self._zenoh = session.declare_subscriber(full_key, lambda s: self.inbox.put(_raw(s)))
+
+    def _decode(self, raw: RawSample) -> M | None:
+        schema = _schema_of(raw.encoding)
+        try:
+            if schema and schema != self.type.schema_name:
+                raise SchemaError(self.type.schema_name, "", f"encoding names {schema!r}")
+            return decode(raw.payload, self.type)
+        except SchemaError as exc:
+            self.rejected += 1
+            self._warn_reject(logging.WARNING, "rejected a message on %s: %s", raw.key, exc)
+            return None
+
+    def _process(self, item: RawSample) -> None:
+        message = self._decode(item)
+        if message is not None and self._handler is not None:
+            self._handler(message)
+            self.handled += 1
+
+    def recv(self, timeout: float | None = None) -> M | None:
+        """Pull mode: the oldest valid message, waiting up to `timeout` s."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            raw = self.inbox.get(timeout=remaining)
+            if raw is None:
+                return None
+            message = self._decode(raw)
+            if message is not None:
+                return message
+
+    def latest(self) -> M | None:
+        """Pull mode: the newest valid message queued, discarding older ones."""
+        for raw in reversed(self.inbox.drain()):
+            message = self._decode(raw)
+            if message is not None:
+                return message
+        return None
+
+
+class RawSubscription(_Worker[RawSample]):
+    """A wildcard subscription delivering RawSample to a handler on a worker."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        handler: Callable[[RawSample], object],
+        capacity: int,
+        stop: threading.Event,
+    ) -> None:
+        self.key = key_expr
+        self._handler = handler
+        super().__init__(capacity, stop, threaded=True)
+        self._zenoh = session.declare_subscriber(key_expr, lambda s: self.inbox.put(_raw(s)))
+
+    def _process(self, item: RawSample) -> None:
+        self._handler(item)
+        self.handled += 1
+
+
+class LivelinessWatch(_Worker[tuple[str, bool]]):
+    """Liveliness tokens under a key expression, as (service, alive) on a worker.
+
+    `history=True` replays the tokens that already exist, so a monitor started
+    late still sees every live service.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        handler: Callable[[str, bool], object],
+        stop: threading.Event,
+    ) -> None:
+        self.key = key_expr
+        self._handler = handler
+        super().__init__(256, stop, threaded=True)
+        self._zenoh = session.liveliness().declare_subscriber(
+            key_expr, self._on_sample, history=True
+        )
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        service = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.inbox.put((service, sample.kind == zenoh.SampleKind.PUT))
+
+    def _process(self, item: tuple[str, bool]) -> None:
+        self._handler(*item)
+
+
+QueryHandler = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+class Queryable(_Worker[zenoh.Query]):
+    """A JSON request/reply endpoint, answered on a worker thread of its own.
+
+    A query kept past its callback stays open until it is dropped, so the
+    worker can answer it later; the final reply goes out on `drop()`.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, full_key: str, handler: QueryHandler, stop: threading.Event
+    ) -> None:
+        self.key = full_key
+        self._handler = handler
+        super().__init__(64, stop, threaded=True)
+        self._zenoh = session.declare_queryable(full_key, self.inbox.put)
+
+    def _process(self, item: zenoh.Query) -> None:
+        try:
+            raw = item.payload.to_bytes() if item.payload is not None else b""
+            request = json.loads(raw) if raw.strip() else {}
+            if not isinstance(request, dict):
+                raise ValueError("the request must be a JSON object")
+            reply = self._handler(request)
+            item.reply(self.key, json.dumps(reply), encoding=zenoh.Encoding.APPLICATION_JSON)
+            self.handled += 1
+        except Exception as exc:
+            self.errors += 1
+            log.warning("query on %s failed: %s", self.key, exc)
+            item.reply_err(json.dumps({"error": str(exc) or type(exc).__name__}))
+        finally:
+            item.drop()
+
+    def stats(self) -> dict[str, int]:
+        return {"answered": self.handled, "errors": self.errors, "dropped": self.inbox.dropped}

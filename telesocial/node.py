@@ -1,0 +1,294 @@
+"""Node: one service's Zenoh session, with liveliness, typed pub/sub, loops and shutdown.
+
+Zenoh stays at this edge: a service builds its library objects, hands their
+methods to `subscribe`/`every`, and calls `run()`. Everything a handler does
+runs on a worker thread of its own endpoint (telesocial/endpoints.py), never
+on Zenoh's callback threads, so one slow handler cannot stall the others.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from schemas.messages import Header, Message
+from schemas.topics import ALIVE, NODE_STATS, key, relative, topic
+from telesocial.endpoints import (
+    LivelinessWatch,
+    Publisher,
+    Queryable,
+    QueryHandler,
+    QueryReply,
+    RawSample,
+    RawSubscription,
+    Subscription,
+    parse_reply,
+)
+from telesocial.loop import RateLoop
+from telesocial.zenoh_config import ZenohArgs
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Node", "QueryReply", "RawSample"]
+
+
+class Node:
+    """One service on the Zenoh network. Use as a context manager.
+
+    ```
+    with Node("safety", args) as node:
+        node.subscribe("policy/cmd_vel", limiter.on_policy)
+        node.every(0.05, tick)
+        node.run()          # until SIGINT/SIGTERM or node.stop()
+    ```
+    """
+
+    def __init__(
+        self,
+        service: str,
+        args: ZenohArgs | None = None,
+        *,
+        open_timeout: float | None = None,
+        handle_signals: bool = True,
+        announce: bool = True,
+    ) -> None:
+        if not service or "/" in service or "*" in service:
+            raise ValueError(f"service name {service!r} must be one key chunk")
+        self.service = service
+        self.args = args or ZenohArgs()
+        self.robot = self.args.robot
+        self._stop = threading.Event()
+        self._started = time.monotonic()
+        self._open_timeout = open_timeout
+        self._handle_signals = handle_signals
+        #: Services announce themselves; CLI tools (top, echo) stay invisible.
+        self._announce = announce
+        self._previous_handlers: dict[int, Any] = {}
+        self._session: zenoh.Session | None = None
+        self._token: zenoh.LivelinessToken | None = None
+        self._publishers: dict[str, Publisher[Any]] = {}
+        self._subscriptions: list[Subscription[Any] | RawSubscription | LivelinessWatch] = []
+        self._queryables: list[Queryable] = []
+        self._loops: list[RateLoop] = []
+        self._counters: dict[str, int] = {}
+        self._counter_lock = threading.Lock()
+
+    # -- lifecycle -------------------------------------------------------
+
+    def __enter__(self) -> Node:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> Node:
+        """Install signal handlers, open the session (retrying), declare liveliness."""
+        if self._handle_signals and threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous_handlers[signum] = signal.signal(signum, self._on_signal)
+        self._session = self._open_session()
+        if self._announce:
+            self._token = self._session.liveliness().declare_token(
+                key(self.robot, f"{ALIVE}/{self.service}")
+            )
+            self.queryable(NODE_STATS.format(service=self.service), lambda _request: self.stats())
+        log.info(
+            "%s up: mode %s, connect %s, robot %s",
+            self.service,
+            self.args.mode,
+            ",".join(self.args.connect) or "-",
+            self.robot,
+        )
+        return self
+
+    def _open_session(self) -> zenoh.Session:
+        """A client cannot open before its router is up; wait for it, interruptibly."""
+        deadline = None if self._open_timeout is None else time.monotonic() + self._open_timeout
+        delay = 0.2
+        while True:
+            try:
+                return zenoh.open(self.args.zenoh_config())
+            except zenoh.ZError as exc:
+                if deadline is not None and time.monotonic() + delay > deadline:
+                    raise ConnectionError(
+                        f"{self.service}: no zenoh router at {', '.join(self.args.connect)}: {exc}"
+                    ) from exc
+                if delay == 0.2:
+                    log.warning("%s: waiting for a router at %s", self.service, self.args.connect)
+                if self._stop.wait(delay):
+                    raise ConnectionError(
+                        f"{self.service}: stopped while waiting for a router"
+                    ) from None
+                delay = min(delay * 2, 2.0)
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        log.info("%s: %s, shutting down", self.service, signal.Signals(signum).name)
+        self._stop.set()
+
+    def stop(self) -> None:
+        """Ask `run()` to return; safe from any thread or handler."""
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def run(self, timeout: float | None = None) -> None:
+        """Block until stopped (signal, `stop()`) or `timeout` seconds pass."""
+        self._stop.wait(timeout)
+
+    def close(self, join_timeout: float = 0.5) -> None:
+        """Stop workers and loops, undeclare everything, close the session.
+
+        Bounded: workers get `join_timeout` in total; a handler stuck in user
+        code is abandoned (its thread is a daemon) rather than holding up exit.
+        """
+        self._stop.set()
+        session, self._session = self._session, None
+        if session is None:
+            return
+        # Inputs first, then let the workers finish what they hold, then outputs.
+        for declared in [*self._subscriptions, *self._queryables]:
+            try:
+                declared.undeclare()
+            except (zenoh.ZError, RuntimeError) as exc:
+                log.debug("undeclare %s: %s", declared.key, exc)
+        deadline = time.monotonic() + join_timeout
+        for worker in [*self._subscriptions, *self._queryables, *self._loops]:
+            worker.join(max(0.0, deadline - time.monotonic()))
+        for publisher in self._publishers.values():
+            try:
+                publisher.undeclare()
+            except (zenoh.ZError, RuntimeError) as exc:
+                log.debug("undeclare %s: %s", publisher.key, exc)
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        session.close()
+        for signum, handler in self._previous_handlers.items():
+            signal.signal(signum, handler)
+        self._previous_handlers.clear()
+        log.info("%s: closed", self.service)
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError(f"node {self.service} is not open")
+        return self._session
+
+    # -- messaging -------------------------------------------------------
+
+    def key(self, name: str) -> str:
+        """The full key of a relative topic or queryable name."""
+        return key(self.robot, name)
+
+    def header(self, frame: str = "base_link", stamp: float | None = None) -> Header:
+        """A header stamped now (wall clock) unless `stamp` is given; seq is the publisher's."""
+        return Header(stamp=time.time() if stamp is None else stamp, frame=frame)
+
+    def publisher(self, name: str) -> Publisher[Any]:
+        """The (one) publisher of a topic in the table, declared on first use."""
+        if name not in self._publishers:
+            self._publishers[name] = Publisher(self.session, self.key(name), topic(name))
+        return self._publishers[name]
+
+    def publish(self, name: str, message: Message) -> None:
+        self.publisher(name).publish(message)
+
+    def subscribe(
+        self,
+        name: str,
+        handler: Callable[[Any], object] | None = None,
+        *,
+        capacity: int = 16,
+    ) -> Subscription[Any]:
+        """Subscribe to a table topic; typed messages go to `handler` on a worker.
+
+        Without a handler, pull with `recv()`/`latest()`. `capacity` bounds the
+        queue; when it is full the oldest message is dropped and counted.
+        """
+        spec = topic(name)
+        sub = Subscription(self.session, self.key(name), spec.type, handler, capacity, self._stop)
+        self._subscriptions.append(sub)
+        return sub
+
+    def subscribe_raw(
+        self, key_expr: str, handler: Callable[[RawSample], object], *, capacity: int = 1024
+    ) -> RawSubscription:
+        """Subscribe to any key expression (full key), undecoded."""
+        sub = RawSubscription(self.session, key_expr, handler, capacity, self._stop)
+        self._subscriptions.append(sub)
+        return sub
+
+    def watch_alive(self, handler: Callable[[str, bool], object]) -> LivelinessWatch:
+        """Call `handler(service, alive)` for every service of this robot, now and later."""
+        watch = LivelinessWatch(self.session, self.key(f"{ALIVE}/*"), handler, self._stop)
+        self._subscriptions.append(watch)
+        return watch
+
+    def queryable(self, name: str, handler: QueryHandler) -> Queryable:
+        """Answer JSON queries on `<robot>/<name>`; errors reply {"error": ...}."""
+        queryable = Queryable(self.session, self.key(name), handler, self._stop)
+        self._queryables.append(queryable)
+        return queryable
+
+    def query(
+        self, name: str, request: dict[str, Any] | None = None, timeout: float = 2.0
+    ) -> list[QueryReply]:
+        """Ask `<robot>/<name>` (wildcards allowed); every reply, parsed, within `timeout`."""
+        replies = []
+        payload = json.dumps(request or {})
+        for reply in self.session.get(self.key(name), payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                replies.append(parse_reply(str(reply.ok.key_expr), reply.ok.payload, True))
+            else:
+                replies.append(parse_reply(self.key(name), reply.err.payload, False))
+        return replies
+
+    def every(self, period: float, fn: Callable[[], object], name: str | None = None) -> RateLoop:
+        """Run `fn` every `period` s on its own thread, counting overruns."""
+        loop = RateLoop(name or f"loop{len(self._loops)}", period, fn, self._stop)
+        self._loops.append(loop)
+        return loop.start()
+
+    # -- counters --------------------------------------------------------
+
+    def count(self, counter: str, n: int = 1) -> None:
+        """Bump a service-specific counter, reported in `stats()`."""
+        with self._counter_lock:
+            self._counters[counter] = self._counters.get(counter, 0) + n
+
+    def stats(self) -> dict[str, Any]:
+        """Everything this node counts, as answered on `<robot>/node/<service>/stats`."""
+        subs: dict[str, dict[str, int]] = {}
+        for sub in self._subscriptions:
+            name = relative(self.robot, sub.key) or sub.key
+            previous = subs.get(name)
+            current = sub.stats()
+            subs[name] = (
+                current if previous is None else {k: previous[k] + current[k] for k in current}
+            )
+        return {
+            "service": self.service,
+            "pid": os.getpid(),
+            "uptime": round(time.monotonic() - self._started, 3),
+            "subscriptions": subs,
+            "publishers": {
+                relative(self.robot, p.key) or p.key: p.stats() for p in self._publishers.values()
+            },
+            "queryables": {
+                relative(self.robot, q.key) or q.key: q.stats() for q in self._queryables
+            },
+            "loops": {loop.name: loop.stats() for loop in self._loops},
+            "counters": dict(self._counters),
+        }

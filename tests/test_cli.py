@@ -1,0 +1,241 @@
+"""The `telesocial` command as a user runs it: topics, schemas, echo, top, up + top."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from schemas import Header, Twist, encode
+from telesocial.monitor import TopModel, render_top
+from telesocial.node import Node
+from telesocial.zenoh_config import ZenohArgs
+from tests.helpers import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURE = Path(__file__).parent / "fixtures" / "relay_service.py"
+
+
+def telesocial(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "telesocial.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
+
+
+def twist(v: float) -> Twist:
+    return Twist(header=Header(stamp=time.time()), v=v, omega=0.0, source="pilot")
+
+
+def test_topics_lists_the_table() -> None:
+    out = telesocial("topics").stdout
+    assert "perception/tracks" in out and "telesocial.Tracks" in out
+    assert "policy/control" in out
+
+
+def test_schemas_exports_one_json_schema_per_type(tmp_path: Path) -> None:
+    result = telesocial("schemas", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    files = sorted(tmp_path.glob("*.json"))
+    assert len(files) == 11
+    doc = json.loads((tmp_path / "telesocial.Twist.json").read_text())
+    assert doc["$id"] == "telesocial.Twist"
+
+
+def test_top_model_rates_ages_and_rejections() -> None:
+    now = [100.0]
+    model = TopModel("r", clock=lambda: now[0])
+    good = encode(twist(0.1))
+    for i in range(11):
+        model.on_sample("r/policy/cmd_vel", good, received=100.0 + 0.1 * i)
+    model.on_sample("r/policy/cmd_vel", b"{bad", received=101.0)
+    model.on_sample("other/policy/cmd_vel", good, received=101.0)  # another robot: ignored
+    model.on_alive("safety", True)
+    model.on_node_stats(
+        "safety",
+        {"pid": 7, "subscriptions": {"policy/cmd_vel": {"rejected": 2, "dropped": 5}}},
+    )
+    now[0] = 101.5
+    snap = model.snapshot()
+    topic = snap["topics"]["policy/cmd_vel"]
+    assert topic["count"] == 12
+    assert topic["rate_hz"] == pytest.approx(11 / 1.5, rel=0.01)
+    assert topic["age_s"] == pytest.approx(0.5)
+    assert (topic["bad"], topic["rejected"], topic["dropped"]) == (1, 2, 5)
+    assert snap["services"]["safety"]["alive"] is True
+    text = render_top(snap)
+    assert "safety" in text and "policy/cmd_vel" in text
+
+
+def test_echo_prints_decoded_messages_and_reports_rejections(router: str) -> None:
+    args = ZenohArgs(mode="client", connect=[router], robot="testbot")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "telesocial.cli",
+            "echo",
+            "pilot/cmd_vel",
+            "--count",
+            "3",
+            "--connect",
+            router,
+            "--robot",
+            "testbot",
+            "--timeout",
+            "20",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        with Node("pilot", args, handle_signals=False, open_timeout=5) as node:
+            deadline = time.monotonic() + 20
+            sent = 0
+            while proc.poll() is None and time.monotonic() < deadline:
+                node.session.put("testbot/pilot/cmd_vel", b"{broken")
+                node.publish("pilot/cmd_vel", twist(0.25))
+                sent += 1
+                time.sleep(0.1)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    lines = out.strip().splitlines()
+    assert len(lines) == 3
+    key, body = lines[0].split(" ", 1)
+    assert key == "pilot/cmd_vel" and json.loads(body)["v"] == 0.25
+    assert "REJECTED pilot/cmd_vel" in err
+
+
+def _start_relay(router: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, str(FIXTURE), "--connect", router, "--robot", "testbot"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+    )
+
+
+def test_top_shows_live_services_and_topics(router: str) -> None:
+    relay = _start_relay(router)
+    args = ZenohArgs(mode="client", connect=[router], robot="testbot")
+    try:
+        with Node("pilot", args, handle_signals=False, open_timeout=5) as node:
+            top = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "telesocial.cli",
+                    "top",
+                    "--once",
+                    "3",
+                    "--json",
+                    "--connect",
+                    router,
+                    "--robot",
+                    "testbot",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                cwd=ROOT,
+            )
+            deadline = time.monotonic() + 25
+            while top.poll() is None and time.monotonic() < deadline:
+                node.publish("pilot/cmd_vel", twist(0.1))
+                node.session.put("testbot/pilot/cmd_vel", b"\x00garbage")
+                time.sleep(0.05)
+            out, err = top.communicate(timeout=10)
+    finally:
+        relay.send_signal(signal.SIGTERM)
+        relay.wait(timeout=10)
+    assert top.returncode == 0, err
+    snap = json.loads(out)
+    assert snap["services"]["relay"]["alive"] is True
+    assert snap["services"]["pilot"]["alive"] is True
+    pilot = snap["topics"]["pilot/cmd_vel"]
+    assert pilot["rate_hz"] > 5 and pilot["bad"] > 0
+    assert pilot["rejected"] > 0  # the relay's own count, fetched from node/relay/stats
+    assert snap["topics"]["policy/cmd_vel"]["count"] > 0  # what the relay republished
+
+
+def test_up_then_top_lists_the_services_alive_within_5s(tmp_path: Path) -> None:
+    """The acceptance path: `telesocial up` a compose file, then `top` from another process."""
+    port = free_port()
+    compose = tmp_path / "compose.yaml"
+    compose.write_text(
+        f"""
+services:
+  zenoh:
+    image: eclipse/zenoh:1.10.2
+    ports: ["7447:7447"]
+  relay-a:
+    command: ["python", "{FIXTURE}", "--name", "relay-a"]
+    environment: {{TELESOCIAL_CONNECT: "tcp/zenoh:7447", PYTHONPATH: "{ROOT}"}}
+    depends_on: [zenoh]
+  relay-b:
+    command: ["python", "{FIXTURE}", "--name", "relay-b"]
+    environment: {{TELESOCIAL_CONNECT: "tcp/zenoh:7447", PYTHONPATH: "{ROOT}"}}
+    depends_on: [zenoh]
+"""
+    )
+    endpoint = f"tcp/127.0.0.1:{port}"
+    up = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "telesocial.cli",
+            "up",
+            str(compose),
+            "--robot",
+            "testbot",
+            "--router-listen",
+            endpoint,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        # Wait for the router to accept connections, then give top 5 s.
+        config = ZenohArgs(mode="client", connect=[endpoint], robot="testbot").zenoh_config()
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                zenoh.open(config).close()
+                break
+            except zenoh.ZError:
+                assert time.monotonic() < deadline, "the embedded router never came up"
+                time.sleep(0.2)
+        started = time.monotonic()
+        alive: set[str] = set()
+        while time.monotonic() - started < 5.0 and not {"relay-a", "relay-b"} <= alive:
+            result = telesocial(
+                "top", "--once", "0.5", "--json", "--connect", endpoint, "--robot", "testbot"
+            )
+            assert result.returncode == 0, result.stderr
+            services = json.loads(result.stdout)["services"]
+            alive = {name for name, svc in services.items() if svc["alive"]}
+        assert {"relay-a", "relay-b"} <= alive, alive
+        assert "router" in alive
+    finally:
+        up.send_signal(signal.SIGINT)
+        out, _ = up.communicate(timeout=15)
+    assert up.returncode in (0, 130), out
+    assert "relay-a | relay ready" in out.replace("relay-a  |", "relay-a |")
