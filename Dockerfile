@@ -19,8 +19,9 @@ COPY pyproject.toml README.md* ./
 COPY telesocial/ telesocial/
 COPY schemas/ schemas/
 COPY services/ services/
+COPY evaluation/ evaluation/
 RUN pip install --no-cache-dir --extra-index-url https://download.pytorch.org/whl/cpu . \
-    && python -c "import torch, zenoh, telesocial, schemas, services"
+    && python -c "import torch, zenoh, telesocial, schemas, services, evaluation"
 
 RUN useradd --create-home --uid 10001 telesocial \
     && mkdir -p /app/recordings \
