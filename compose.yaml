@@ -32,6 +32,13 @@ services:
     restart: unless-stopped
     networks: [telesocial]
 
+  # The simulated world with the expert pilot in the loop. `--drive pilot`: the
+  # world executes the pilot's command itself until a safety service relays
+  # base/cmd_vel (then drop the flag: the default is to obey base/cmd_vel).
+  sim:
+    <<: *service
+    command: ["python", "-m", "services.sim", "--task", "group", "--drive", "pilot"]
+
   # Adding a service takes three lines (tests/test_compose_file.py checks that
   # services/<name> exists and that the shared part is there):
   #

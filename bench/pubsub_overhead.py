@@ -44,11 +44,19 @@ class Sink:
         self.expected = expected
         self.latencies: list[float] = []
         self.done = threading.Event()
+        self.last = time.perf_counter()
 
     def arrive(self, sent: float) -> None:
-        self.latencies.append(time.perf_counter() - sent)
+        self.last = time.perf_counter()
+        self.latencies.append(self.last - sent)
         if len(self.latencies) >= self.expected:
             self.done.set()
+
+    def wait(self, quiet: float = 2.0) -> None:
+        """Until all arrived, or nothing arrived for `quiet` s (some were lost)."""
+        seen = -1
+        while not self.done.wait(quiet) and len(self.latencies) != seen:
+            seen = len(self.latencies)
 
 
 def run_ours(pub: Node, sub: Node, n: int, pace: float) -> tuple[list[float], list[float], float]:
@@ -70,8 +78,8 @@ def run_ours(pub: Node, sub: Node, n: int, pace: float) -> tuple[list[float], li
         send_costs.append(time.perf_counter() - t0)
         if pace:
             time.sleep(pace)
-    sink.done.wait(30)
-    elapsed = time.perf_counter() - started
+    sink.wait()
+    elapsed = sink.last - started
     subscription.undeclare()
     return send_costs, sink.latencies, elapsed
 
@@ -86,7 +94,13 @@ def run_raw(
     payloads = [msgspec.json.encode(message(i)) for i in range(n)]
     index = {p: i for i, p in enumerate(payloads)}
     zsub = sub.declare_subscriber(key, lambda s: sink.arrive(sent_at[index[s.payload.to_bytes()]]))
-    zpub = pub.declare_publisher(key, priority=zenoh.Priority.REAL_TIME, express=True)
+    # The same QoS as ours on policy/cmd_vel, so only the wrapper differs.
+    zpub = pub.declare_publisher(
+        key,
+        priority=zenoh.Priority.REAL_TIME,
+        express=True,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )
     time.sleep(0.3)
     send_costs = []
     started = time.perf_counter()
@@ -97,8 +111,8 @@ def run_raw(
         send_costs.append(time.perf_counter() - t0)
         if pace:
             time.sleep(pace)
-    sink.done.wait(30)
-    elapsed = time.perf_counter() - started
+    sink.wait()
+    elapsed = sink.last - started
     zsub.undeclare()
     zpub.undeclare()
     return send_costs, sink.latencies, elapsed
@@ -121,7 +135,7 @@ def main() -> None:
     router = zenoh.open(router_cfg)
     args = ZenohArgs(mode="client", connect=[endpoint], robot="bench")
     results: dict[str, dict[str, list[float]]] = {
-        k: {"send": [], "lat": [], "rate": []} for k in ("ours", "raw")
+        k: {"send": [], "lat": [], "rate": [], "burst_lost": []} for k in ("ours", "raw")
     }
     with Node("pub", args, handle_signals=False) as pub, Node("sub", args) as sub:
         raw_pub, raw_sub = zenoh.open(args.zenoh_config()), zenoh.open(args.zenoh_config())
@@ -135,6 +149,7 @@ def main() -> None:
                     results[name]["send"] += send
                     results[name]["lat"] += lat
                     results[name]["rate"].append(len(burst_lat) / burst_elapsed)
+                    results[name]["burst_lost"].append(ns.messages - len(burst_lat))
         finally:
             raw_pub.close()
             raw_sub.close()
@@ -148,11 +163,13 @@ def main() -> None:
             "latency_us_p99": pct(res["lat"], 0.99),
             "burst_msgs_per_s": statistics.median(res["rate"]),
             "delivered": len(res["lat"]),
+            "burst_lost": sum(res["burst_lost"]),
         }
     ours, raw = summary["ours"], summary["raw"]
     print(f"{'':<22}{'ours':>12}{'raw zenoh':>12}{'ratio':>8}")
     for k in ("send_us_p50", "latency_us_p50", "latency_us_p99", "burst_msgs_per_s"):
         print(f"{k:<22}{ours[k]:>12.1f}{raw[k]:>12.1f}{ours[k] / raw[k]:>8.2f}")
+    print(f"{'burst lost':<22}{ours['burst_lost']:>12}{raw['burst_lost']:>12}")
     overhead = ours["latency_us_p50"] - raw["latency_us_p50"]
     print(f"per-message overhead (latency p50, ours - raw): {overhead:.1f} µs")
     print(json.dumps({"messages": ns.messages, "rounds": ns.rounds, **summary}))

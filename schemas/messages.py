@@ -222,6 +222,11 @@ class SimTruth(Message):
     goal: Pose | None = None
     wizard_action: Name = ""
     collision: bool = False
+    #: The room (walls at 0 and width/depth) and its static clutter, so a
+    #: recording can be drawn and replayed without the scenario's config.
+    width: NonNegative = 10.0
+    depth: NonNegative = 10.0
+    clutter: list[Pose] = []
 
 
 #: Every wire type by its schema name, the name carried in the Zenoh encoding

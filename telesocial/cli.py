@@ -126,6 +126,7 @@ def cmd_topics(_ns: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from evaluation.collect import add_collect_args, collect_main
     from telesocial.launcher import add_up_args, up_main
 
     parser = argparse.ArgumentParser(
@@ -159,8 +160,35 @@ def build_parser() -> argparse.ArgumentParser:
     schemas.add_argument("--out", default="schemas/json", help="output folder")
     schemas.set_defaults(func=cmd_schemas)
 
+    collect = sub.add_parser("collect", help="record demonstrations in the simulated world")
+    add_collect_args(collect)
+    collect.set_defaults(func=collect_main)
+
     topics = sub.add_parser("topics", help="print the topic table")
     topics.set_defaults(func=cmd_topics)
+
+    def cmd_render(ns: argparse.Namespace) -> int:
+        # Imported here: OpenCV would slow every other subcommand's start.
+        from evaluation.render import render_main
+
+        return render_main(ns)
+
+    render = sub.add_parser("render", help="draw a recording top-down to MP4 or GIF")
+    render.add_argument("file", help="the MCAP recording")
+    render.add_argument("--out", required=True, help="output video, .mp4 or .gif")
+    render.add_argument("--episode", type=int, default=None, help="only this episode")
+    render.add_argument("--fps", type=float, default=10.0, help="frames per second")
+    render.add_argument("--size", type=int, default=600, help="frame width and height, pixels")
+    render.add_argument("--frames", metavar="DIR", default=None, help="also write PNG frames")
+    render.add_argument(
+        "--room",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("W", "D"),
+        help="room width and depth, m (default: as sim/truth says)",
+    )
+    render.set_defaults(func=cmd_render)
     return parser
 
 

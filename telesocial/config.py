@@ -24,6 +24,7 @@ class ConfigError(ValueError):
 
     def __init__(self, path: str, reason: str) -> None:
         self.path = path
+        self.reason = reason
         super().__init__(f"{path or 'config'}: {reason}")
 
 
@@ -41,9 +42,10 @@ def from_dict(cls: type[C], data: Mapping[str, Any], path: str = "") -> C:
     kwargs = {name: _convert(hints[name], value, _join(path, name)) for name, value in data.items()}
     try:
         return cls(**kwargs)
+    except ConfigError as exc:
+        # A nested dataclass's own validation names its field; put ours in front.
+        raise ConfigError(_join(path, exc.path), exc.reason) from None
     except (TypeError, ValueError) as exc:
-        if isinstance(exc, ConfigError):
-            raise
         raise ConfigError(path, str(exc)) from None
 
 

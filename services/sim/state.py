@@ -52,6 +52,9 @@ class Person:
     facing: float | None = None
     #: Preferred walking speed, m/s.
     speed: float = 1.0
+    #: Velocity of a moving goal (a slot in a walking formation), world frame, m/s;
+    #: None for a fixed goal. The walking model feeds it forward so the person keeps up.
+    goal_velocity: tuple[float, float] | None = None
 
 
 @dataclass
@@ -80,6 +83,14 @@ class WorldState:
     task: Task = "group"
     episode: int = 0
     collision: bool = False
+    #: Robot-person collisions so far this episode (steps with a disc overlap).
+    collisions: int = 0
+    #: The robot's pose (x, y, theta) at the episode's start: approach goes there and back.
+    start: tuple[float, float, float] | None = None
+    #: Which variant of the task's scenario is on: the approach configuration
+    #: ("1-interacting", "2-side-by-side", "3-apart"), or the current formation of the
+    #: group (circle, vis-a-vis, L, side-by-side) or the following pair (side-by-side, line).
+    variant: str = ""
 
     def person(self, person_id: int) -> Person | None:
         return next((p for p in self.people if p.id == person_id), None)
@@ -138,4 +149,7 @@ def to_truth(
         goal=None if goal is None else Pose(x=goal[0], y=goal[1], theta=wrap_angle(goal[2])),
         wizard_action=wizard_action,
         collision=state.collision,
+        width=state.width,
+        depth=state.depth,
+        clutter=[Pose(x=x, y=y) for x, y in state.clutter],
     )

@@ -1,0 +1,282 @@
+"""The lockstep runner: world → sensors → perception → pilot/policy → safety → world, one process.
+
+Faster than real time, deterministic for a seed, and writing MCAP with exactly
+the channels and types a live recording of the same stack has (`sim/truth`
+included), so training and evaluation read either alike.
+
+Per tick, in the order the live data flow has:
+1. the simulated robot senses (laser, RGB-D, odometry) and the truth is taken;
+2. the expert pilot acts on the truth: `pilot/cmd_vel` (the demonstration
+   label) and, when it changes, `pilot/target`;
+3. perception turns the sensor frame into `perception/tracks`;
+4. a policy, if one drives, acts on the tracks: `policy/cmd_vel`;
+5. safety picks and limits the command that the base executes: `base/cmd_vel`;
+6. the world advances one step under that command.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from schemas.mcap_io import McapWriter
+from schemas.messages import (
+    Detections,
+    Header,
+    Message,
+    TargetSelection,
+    Tracks,
+    TrialEvent,
+    Twist,
+)
+from services.perception.ground_truth import GroundTruthPerception
+from services.sim.state import Task, WorldState
+from services.sim.stepper import Observation, SimConfig, SimStepper
+
+
+@dataclass(frozen=True)
+class PerceptionInputs:
+    """What a perception module may use at one tick.
+
+    `state` and `target_id` are ground truth: only GroundTruthTracks reads
+    them; a real tracker uses the sensor messages and the pilot's selection.
+    """
+
+    laser: Detections
+    rgbd: Detections
+    odom: object
+    selection: TargetSelection | None
+    state: WorldState
+    target_id: int | None
+    stamp: float
+
+
+class Perception(Protocol):
+    def reset(self) -> None: ...
+    def perceive(self, inputs: PerceptionInputs) -> Tracks: ...
+
+
+class Policy(Protocol):
+    """What drives the robot in place of the pilot (services/policy's interface)."""
+
+    name: str
+
+    def reset(self) -> None: ...
+    def act(self, tracks: Tracks) -> tuple[float, float]: ...
+
+
+class Safety(Protocol):
+    def reset(self) -> None: ...
+    def limit(self, command: Twist, tracks: Tracks, laser: Detections, now: float) -> Twist: ...
+
+
+class GroundTruthTracks:
+    """Perception that reads the truth: every person in laser range, with truth ids."""
+
+    def __init__(self) -> None:
+        self._gt = GroundTruthPerception()
+
+    def reset(self) -> None:
+        self._gt.reset()
+
+    def perceive(self, inputs: PerceptionInputs) -> Tracks:
+        return self._gt.update(inputs.state, inputs.target_id, inputs.stamp)
+
+
+class PassThroughSafety:
+    """No limiter: the chosen command goes to the base as it is.
+
+    A stand-in only until services/safety exists; the world still clamps the
+    command to the base's own velocity and acceleration limits.
+    """
+
+    def reset(self) -> None:
+        pass
+
+    def limit(self, command: Twist, tracks: Tracks, laser: Detections, now: float) -> Twist:
+        return Twist(
+            header=Header(stamp=now),
+            v=command.v,
+            omega=command.omega,
+            source=command.source,
+            policy=command.policy,
+            artifact=command.artifact,
+        )
+
+
+@dataclass
+class RunSummary:
+    task: str
+    seed: int
+    steps: int = 0
+    episodes: int = 0
+    collisions: int = 0
+    wizard_steps: int = 0
+    sim_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    messages: Counter[str] = field(default_factory=Counter)
+
+    @property
+    def speedup(self) -> float:
+        """Sim time over wall time: how many times faster than real time."""
+        return self.sim_seconds / self.wall_seconds if self.wall_seconds > 0 else float("inf")
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "task": self.task,
+            "seed": self.seed,
+            "steps": self.steps,
+            "episodes": self.episodes,
+            "collisions": self.collisions,
+            "wizard_steps": self.wizard_steps,
+            "sim_seconds": round(self.sim_seconds, 3),
+            "wall_seconds": round(self.wall_seconds, 3),
+            "speedup": round(self.speedup, 1),
+            "messages": dict(sorted(self.messages.items())),
+        }
+
+
+ProgressFn = Callable[[RunSummary], None]
+
+
+class LockstepRunner:
+    """Runs one task for a number of steps, writing every message to `writer`."""
+
+    def __init__(
+        self,
+        task: Task,
+        *,
+        seed: int = 0,
+        config: SimConfig | None = None,
+        perception: Perception | None = None,
+        policy: Policy | None = None,
+        safety: Safety | None = None,
+        writer: McapWriter | None = None,
+    ) -> None:
+        self.task = task
+        self.seed = seed
+        self.sim = SimStepper(task, config, seed=seed)
+        self.perception = perception or GroundTruthTracks()
+        self.policy = policy
+        self.safety = safety or PassThroughSafety()
+        self.writer = writer
+        self.summary = RunSummary(task=task, seed=seed)
+        self._episode_steps = 0
+        self._episode_collisions = 0
+
+    def _emit(self, topic: str, message: Message) -> None:
+        self.summary.messages[topic] += 1
+        if self.writer is not None:
+            self.writer.write(topic, message)
+
+    def _event(self, kind: str, **data: str | int | float | bool) -> None:
+        self._emit(
+            "trial/event", TrialEvent(header=Header(stamp=self.sim.now), kind=kind, data=data)
+        )
+
+    def _start_episode(self) -> None:
+        self.perception.reset()
+        self.safety.reset()
+        if self.policy is not None:
+            self.policy.reset()
+        self._episode_steps = 0
+        self._episode_collisions = 0
+        self.summary.episodes += 1
+        self._event(
+            "episode_start",
+            task=self.task,
+            seed=self.seed,
+            episode=self.sim.episode,
+            driver=self.policy.name if self.policy else "pilot",
+        )
+
+    def _end_episode(self, truncated: bool) -> None:
+        self._event(
+            "episode_end",
+            episode=self.sim.episode,
+            steps=self._episode_steps,
+            collisions=self._episode_collisions,
+            truncated=truncated,
+        )
+
+    def step(self) -> Observation:
+        """One tick of the whole stack (see the module docstring)."""
+        obs = self.sim.observe()
+        stamp = obs.truth.header.stamp
+        for topic, message in (
+            ("sim/truth", obs.truth),
+            ("sensors/laser", obs.laser),
+            ("sensors/rgbd", obs.rgbd),
+            ("base/odom", obs.odom),
+        ):
+            self._emit(topic, message)
+        pilot_cmd, selection = self.sim.pilot_act()
+        self._emit("pilot/cmd_vel", pilot_cmd)
+        if selection is not None:
+            self._emit("pilot/target", selection)
+        action = self.sim.last_action
+        tracks = self.perception.perceive(
+            PerceptionInputs(
+                laser=obs.laser,
+                rgbd=obs.rgbd,
+                odom=obs.odom,
+                selection=selection,
+                state=self.sim.world.state,
+                target_id=None if action is None else action.target_id,
+                stamp=stamp,
+            )
+        )
+        self._emit("perception/tracks", tracks)
+        command = pilot_cmd
+        if self.policy is not None:
+            v, omega = self.policy.act(tracks)
+            command = Twist(
+                header=Header(stamp=stamp),
+                v=v,
+                omega=omega,
+                source="policy",
+                policy=self.policy.name,
+                artifact=getattr(self.policy, "artifact", ""),
+            )
+            self._emit("policy/cmd_vel", command)
+        base = self.safety.limit(command, tracks, obs.laser, stamp)
+        self._emit("base/cmd_vel", base)
+        if action is not None and action.wizard_action:
+            self.summary.wizard_steps += 1
+        self.sim.advance(base.v, base.omega)
+        if self.sim.world.state.collision:
+            self.summary.collisions += 1
+            self._episode_collisions += 1
+        self._episode_steps += 1
+        self.summary.steps += 1
+        return obs
+
+    def run(
+        self,
+        steps: int,
+        *,
+        progress: ProgressFn | None = None,
+        progress_every: int = 1000,
+    ) -> RunSummary:
+        """Run exactly `steps` ticks, episode after episode; the last may be cut short."""
+        started = time.perf_counter()
+        self._start_episode()
+        while True:
+            self.step()
+            if progress is not None and self.summary.steps % progress_every == 0:
+                self.summary.wall_seconds = time.perf_counter() - started
+                self.summary.sim_seconds = self.summary.steps * self.sim.world.config.dt
+                progress(self.summary)
+            if self.summary.steps >= steps:
+                self._end_episode(truncated=not self.sim.done)
+                break
+            if self.sim.done:
+                self._end_episode(truncated=False)
+                self.sim.new_episode()
+                self._start_episode()
+        self.summary.wall_seconds = time.perf_counter() - started
+        self.summary.sim_seconds = self.summary.steps * self.sim.world.config.dt
+        return self.summary

@@ -1,0 +1,60 @@
+"""`python -m services.sim`: the simulated world live, with the expert pilot.
+
+Publishes sensors/laser, sensors/rgbd, base/odom, sim/truth (and, with the
+pilot on, pilot/cmd_vel and pilot/target) every tick; drives the world with
+base/cmd_vel; answers sim/control (status, reset, pause, resume, speed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from services.sim.live import LiveConfig, LiveSim
+from services.sim.state import TASKS
+from services.sim.stepper import SimConfig
+from telesocial.config import load_file
+from telesocial.node import Node
+from telesocial.service import service_main
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", choices=TASKS, default="group")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second")
+    parser.add_argument(
+        "--drive",
+        choices=("base", "pilot"),
+        default="base",
+        help="execute base/cmd_vel (default) or the in-process pilot's own command",
+    )
+    parser.add_argument("--no-pilot", action="store_true", help="do not run the expert pilot")
+    parser.add_argument("--sim-config", type=Path, help="SimConfig overrides, JSON or YAML")
+
+
+def start(node: Node, ns: argparse.Namespace) -> None:
+    sim_config = load_file(SimConfig, ns.sim_config) if ns.sim_config else SimConfig()
+    live = LiveSim(
+        LiveConfig(
+            task=ns.task, seed=ns.seed, speed=ns.speed, drive=ns.drive, pilot=not ns.no_pilot
+        ),
+        sim_config,
+    )
+    if ns.drive == "base":
+        node.subscribe("base/cmd_vel", live.on_base_cmd, capacity=4)
+    node.queryable("sim/control", live.control)
+
+    loops = []
+
+    def tick() -> None:
+        for name, message in live.tick():
+            node.publish(name, message)
+        for loop in loops:
+            loop.period = live.period  # follows a `speed` control request from the next tick
+
+    loops.append(node.every(live.period, tick, name="sim"))
+
+
+if __name__ == "__main__":
+    sys.exit(service_main("sim", start, description=__doc__ or "", add_args=add_args))

@@ -1,0 +1,154 @@
+"""The follow task (DBSoC §II-B): follow the pair, keeping them in the camera."""
+
+from __future__ import annotations
+
+import math
+
+from services.sim.expert.behaviour import Behaviour, group_members, other_circles
+from services.sim.expert.control import Pose, clip, cone_gate, social_speed_cap
+from services.sim.expert.geometry import (
+    Circle,
+    OSpace,
+    arc_detour,
+    cuts,
+    path_length,
+    ring_radius_at,
+)
+from services.sim.expert.navigator import Intent, Navigator, View
+from services.sim.state import Person, WorldState, wrap_angle
+
+#: Off the radial by this much, a robot touching a disc slides round it and away.
+SLIDE_ANGLE = math.radians(70.0)
+
+
+class FollowBehaviour(Behaviour):
+    """Follow the pair: head for their centre, keep the social distance, match their pace."""
+
+    def reset(self, state: WorldState) -> None:
+        self.velocity = (0.0, 0.0)
+        self.centre: tuple[float, float] | None = None
+        self.desired = self.cfg.follow_distance
+        self._detour: list[tuple[float, float]] = []
+        self._detour_disc: Circle = (0.0, 0.0, 0.0)
+
+    def ospace(self) -> OSpace | None:
+        if self.centre is None:
+            return None
+        return OSpace(self.centre[0], self.centre[1], 0.5)
+
+    def intent(self, state: WorldState, view: View, nav: Navigator) -> Intent:
+        cfg = self.cfg
+        pair = group_members(state, state.target_id)
+        if not pair:
+            return Intent(goal=None)
+        cx = sum(p.x for p in pair) / len(pair)
+        cy = sum(p.y for p in pair) / len(pair)
+        vx = sum(p.vx for p in pair) / len(pair)
+        vy = sum(p.vy for p in pair) / len(pair)
+        a = min(1.0, cfg.dt / cfg.pair_velocity_smoothing)
+        self.velocity = (
+            self.velocity[0] + a * (vx - self.velocity[0]),
+            self.velocity[1] + a * (vy - self.velocity[1]),
+        )
+        # Lead the pair as the robot's own pose is led: steer for where they are going.
+        cx += self.velocity[0] * cfg.follow_lead
+        cy += self.velocity[1] * cfg.follow_lead
+        self.centre = (cx, cy)
+        x, y, theta = view.pose
+        rho = math.hypot(cx - x, cy - y)
+        if rho < 1e-6:
+            return Intent(goal=None, command=(0.0, 0.0))
+        ux, uy = (cx - x) / rho, (cy - y) / rho
+        # Stand off farther when one of the pair is in line between (one behind the other).
+        self.desired = ring_radius_at(
+            math.atan2(-uy, -ux),
+            OSpace(cx, cy, cfg.follow_distance),
+            [(p.x, p.y) for p in pair],
+            cfg.follow_clearance,
+        )
+        goal: Pose = (cx - self.desired * ux, cy - self.desired * uy, math.atan2(uy, ux))
+        look = self._look_at(state, view, pair, ux, uy)
+        circles = other_circles(state, view, {p.id for p in pair}, cfg)
+        # What matters is the line of sight to the pair, not to the spot short of them.
+        steer = self._detour_heading(view, circles, (cx, cy), look)
+        if abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
+            # Going round would lose sight of them: hold and watch (the brake keeps the robot
+            # off the obstacle) until they are far enough that it must go round.
+            steer = look
+        return Intent(goal=goal, command=self._pursue(view, pair, rho, ux, uy, theta, steer))
+
+    def _detour_heading(
+        self, view: View, circles: list[Circle], spot: tuple[float, float], look: float
+    ) -> float:
+        """`look`, unless furniture or someone standing is in the way to `spot`: then round
+        it, on a side chosen once and kept until the way is clear."""
+        cfg = self.cfg
+        here = view.pose[:2]
+        if self._detour:
+            while self._detour and math.dist(self._detour[0], here) < cfg.waypoint_radius:
+                self._detour.pop(0)
+            if not self._detour or not cuts(here, spot, self._detour_disc):
+                self._detour = []
+        if self._detour:
+            wx, wy = self._detour[0]
+            return math.atan2(wy - here[1], wx - here[0])
+        near = [c for c in circles if math.dist(c[:2], here) < cfg.detour_horizon + c[2]]
+        blocking = [c for c in near if cuts(here, spot, c)]
+        if not blocking:
+            return look
+        disc = min(blocking, key=lambda c: math.dist(c[:2], here))
+        away = math.atan2(here[1] - disc[1], here[0] - disc[0])
+        if math.dist(disc[:2], here) < disc[2]:
+            # Already too close to go round it by a plan: slide off along its edge (a little
+            # outwards), on the side nearer where the pilot wants to look.
+            sides = (away + SLIDE_ANGLE, away - SLIDE_ANGLE)
+            return min(sides, key=lambda h: abs(wrap_angle(h - look)))
+        options = [arc_detour(here, spot, disc, side) for side in (1, -1)]
+        self._detour = min(options, key=lambda d: path_length(here, [*d, spot]))
+        self._detour_disc = disc
+        wx, wy = self._detour[0]
+        return math.atan2(wy - here[1], wx - here[0])
+
+    def _look_at(
+        self, state: WorldState, view: View, pair: list[Person], ux: float, uy: float
+    ) -> float:
+        """The heading that keeps the pair in the camera: their centre, or, when the two
+        are too far apart to fit in the picture, the target."""
+        x, y, _ = view.pose
+        bearings = [math.atan2(p.y - y, p.x - x) for p in pair]
+        centre = math.atan2(uy, ux)
+        spread = max((abs(wrap_angle(b - centre)) for b in bearings), default=0.0)
+        if spread <= 0.4 * self.cfg.camera_fov:
+            return centre
+        target = state.person(state.target_id) if state.target_id is not None else None
+        return math.atan2(target.y - y, target.x - x) if target is not None else centre
+
+    def _pursue(
+        self,
+        view: View,
+        pair: list[Person],
+        rho: float,
+        ux: float,
+        uy: float,
+        theta: float,
+        steer: float,
+    ) -> tuple[float, float]:
+        """Turn to `steer`, close the distance error, and feed the pair's pace forward."""
+        cfg = self.cfg
+        vx, vy = self.velocity
+        away = vx * ux + vy * uy  # how fast they draw away along the line of sight
+        across = ux * vy - uy * vx  # ...and sideways, which turns that line
+        alpha = wrap_angle(steer - theta)
+        omega = clip(cfg.k_alpha * alpha + across / rho, -cfg.omega_max, cfg.omega_max)
+        speed = away + cfg.k_follow * (rho - self.desired)
+        x, y, _ = view.pose
+        nearest_pair = min(math.hypot(p.x - x, p.y - y) for p in pair)
+        # Slow near others; near the pair itself only the closing speed is social.
+        cap = min(
+            social_speed_cap(view.nearest(frozenset(p.id for p in pair)), cfg),
+            max(away, 0.0) + social_speed_cap(nearest_pair, cfg),
+        )
+        if speed >= 0.0:
+            return min(speed, cap) * cone_gate(alpha, cfg.follow_cone), omega
+        # Too close: back off, only while facing them.
+        return max(speed, cfg.v_min) * cone_gate(alpha, cfg.drive_cone), omega

@@ -1,0 +1,142 @@
+"""One simulated robot: world + sensors + expert pilot, as the messages a real robot would send.
+
+Shared by the live sim service and the lockstep runner, so both produce the
+same messages from the same seed and commands. It knows nothing of Zenoh or
+MCAP: `observe()` returns wire messages, `advance()` applies a command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.messages import Detections, Header, Odometry, SimTruth, TargetSelection, Twist
+from services.sim.expert import ExpertPilot, PilotAction, PilotConfig
+from services.sim.sensors import SensorConfig, SensorSuite
+from services.sim.state import Task, to_robot_frame, to_truth
+from services.sim.world import World, WorldConfig
+
+#: Components that draw random numbers, each from its own stream.
+_STREAMS = {"world": 0, "sensors": 1, "pilot": 2}
+
+
+def stream_seed(seed: int, episode: int, component: str) -> int:
+    """An independent 63-bit seed per (run seed, episode, component).
+
+    Separate streams keep, e.g., a change in the sensor model from shifting the
+    people's trajectories of the same seed.
+    """
+    sequence = np.random.SeedSequence([seed, episode, _STREAMS[component]])
+    return int(sequence.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    world: WorldConfig = field(default_factory=WorldConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    pilot: PilotConfig = field(default_factory=PilotConfig)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Everything the simulated robot emits at one tick, stamped alike."""
+
+    laser: Detections
+    rgbd: Detections
+    odom: Odometry
+    truth: SimTruth
+
+
+class SimStepper:
+    """World, sensors and pilot for one task; episodes numbered from 0."""
+
+    def __init__(self, task: Task, config: SimConfig | None = None, seed: int = 0) -> None:
+        self.task = task
+        self.config = config or SimConfig()
+        self.seed = seed
+        self.episode = -1
+        self.clock_offset = 0.0
+        self.world = World(task, self.config.world, seed=stream_seed(seed, 0, "world"))
+        self.sensors = SensorSuite(self.config.sensors, seed=stream_seed(seed, 0, "sensors"))
+        self.pilot = ExpertPilot(task, self.config.pilot, seed=stream_seed(seed, 0, "pilot"))
+        self.last_action: PilotAction | None = None
+        self._target_sent: int | None = None
+        self.new_episode()
+
+    @property
+    def now(self) -> float:
+        """Sim time of the current state: continuous across episodes."""
+        return self.clock_offset + self.world.seconds
+
+    def new_episode(self) -> None:
+        """Start the next episode; the clock keeps running."""
+        if self.episode >= 0:
+            self.clock_offset = self.now + self.world.config.dt
+        self.episode += 1
+        state = self.world.reset(
+            seed=stream_seed(self.seed, self.episode, "world"), episode=self.episode
+        )
+        self.sensors.reseed(stream_seed(self.seed, self.episode, "sensors"))
+        self.sensors.reset(state)
+        self.pilot.reset(state, seed=stream_seed(self.seed, self.episode, "pilot"))
+        self.last_action = None
+        self._target_sent = None
+
+    @property
+    def done(self) -> bool:
+        return self.world.done
+
+    def observe(self) -> Observation:
+        """Sense the current state: detections, odometry and truth, stamped now."""
+        state = self.world.state
+        stamp = self.now
+        laser, rgbd = self.sensors.detect(state)
+        ox, oy, otheta, ov, oomega = self.sensors.odometry(state, self.world.config.dt)
+        action = self.last_action
+        truth = to_truth(
+            state,
+            Header(stamp=stamp, frame="world"),
+            goal=None if action is None else action.goal,
+            wizard_action="" if action is None else action.wizard_action,
+        )
+        return Observation(
+            laser=Detections(header=Header(stamp=stamp), sensor="laser", detections=laser),
+            rgbd=Detections(header=Header(stamp=stamp), sensor="rgbd", detections=rgbd),
+            odom=Odometry(
+                header=Header(stamp=stamp, frame="odom"),
+                x=ox,
+                y=oy,
+                theta=otheta,
+                v=ov,
+                omega=oomega,
+            ),
+            truth=truth,
+        )
+
+    def pilot_act(self) -> tuple[Twist, TargetSelection | None]:
+        """The expert's command on the current state, and its target choice when it changed.
+
+        The target goes out as a point in the robot frame, as a pilot clicking
+        on the person in the camera image would give it; never as a truth id,
+        which means nothing to a tracker.
+        """
+        state = self.world.state
+        action = self.pilot.act(state)
+        self.last_action = action
+        stamp = self.now
+        twist = Twist(header=Header(stamp=stamp), v=action.v, omega=action.omega, source="pilot")
+        selection = None
+        if action.target_id != self._target_sent:
+            self._target_sent = action.target_id
+            person = None if action.target_id is None else state.person(action.target_id)
+            if person is None:
+                selection = TargetSelection(header=Header(stamp=stamp))
+            else:
+                x, y = to_robot_frame(state.robot, person.x, person.y)
+                selection = TargetSelection(header=Header(stamp=stamp), x=x, y=y)
+        return twist, selection
+
+    def advance(self, v: float, omega: float) -> None:
+        """Apply the base command for one step."""
+        self.world.step(v, omega)

@@ -1,0 +1,130 @@
+"""The live sim: LiveSim's logic, and the service over a real router matching the lockstep run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from schemas.messages import Header, SimTruth, Twist
+from services.sim.live import LiveConfig, LiveSim
+from services.sim.stepper import SimStepper
+from telesocial.node import Node
+from telesocial.zenoh_config import ZenohArgs
+from tests.helpers import wait_for
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def topics(out: list) -> list[str]:
+    return [name for name, _ in out]
+
+
+def test_tick_publishes_sensors_truth_and_pilot() -> None:
+    live = LiveSim(LiveConfig(task="group", seed=1))
+    first = live.tick()
+    assert topics(first)[:1] == ["trial/event"]  # episode_start
+    names = topics(first)
+    for name in ("sim/truth", "sensors/laser", "sensors/rgbd", "base/odom", "pilot/cmd_vel"):
+        assert name in names
+    assert "pilot/target" in names  # the first selection
+    assert "pilot/target" not in topics(live.tick())  # only on change
+
+
+def test_base_commands_drive_and_go_stale() -> None:
+    clock = FakeClock()
+    live = LiveSim(LiveConfig(task="group", seed=1, drive="base"), clock=clock)
+    start = live.status()
+    for _ in range(5):
+        live.tick()
+    robot = live._sim.world.state.robot
+    assert robot.v == 0.0  # no command: the base stays put
+    live.on_base_cmd(Twist(header=Header(), v=0.3, omega=0.0, source="safety"))
+    for _ in range(20):
+        clock.now += 0.1 * 0.2  # fresh: within the timeout
+        live.tick()
+    assert live._sim.world.state.robot.v > 0.2
+    clock.now += 1.0  # the command is now stale
+    for _ in range(20):
+        live.tick()
+    assert live._sim.world.state.robot.v == pytest.approx(0.0, abs=1e-9)
+    assert live.stale_commands >= 20
+    assert start["drive"] == "base"
+
+
+def test_control_ops() -> None:
+    live = LiveSim(LiveConfig(task="group", seed=1))
+    live.tick()
+    assert live.control({"op": "pause"})["paused"] is True
+    assert not [n for n in topics(live.tick()) if n == "sim/truth"]
+    assert live.control({"op": "resume"})["paused"] is False
+    status = live.control({"op": "reset", "task": "follow", "seed": 9})
+    assert (status["task"], status["seed"], status["episode"]) == ("follow", 9, 0)
+    assert live.control({"op": "speed", "value": 4})["speed"] == 4.0
+    assert live.period == pytest.approx(0.025)
+    for bad in ({"op": "fly"}, {"op": "reset", "task": "dance"}, {"op": "speed", "value": -1}):
+        with pytest.raises(ValueError):
+            live.control(bad)
+
+
+def _strip_seq(truth: SimTruth) -> bytes:
+    truth.header.seq = 0
+    return msgspec.json.encode(truth)
+
+
+def test_live_service_publishes_what_the_lockstep_computes(router: str) -> None:
+    """Same seed, same inputs: the live sim's truth equals the in-process stepper's."""
+    n = 30
+    got: list[SimTruth] = []
+    done = threading.Event()
+
+    def on_truth(msg: SimTruth) -> None:
+        got.append(msg)
+        if len(got) >= n:
+            done.set()
+
+    args = ZenohArgs(mode="client", connect=[router], robot="testbot")
+    with Node("observer", args, handle_signals=False, announce=False, open_timeout=5) as node:
+        node.subscribe("sim/truth", on_truth, capacity=1000)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "services.sim", "--connect", router, "--robot", "testbot"]
+            + ["--task", "group", "--seed", "5", "--drive", "pilot", "--speed", "10"],
+            cwd=ROOT,
+            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert wait_for(done.is_set, timeout=30), proc.stderr.read() if proc.poll() else ""
+            (reply,) = node.query("sim/control", {"op": "status"})
+            assert reply.ok and reply.data["task"] == "group"
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=10) == 0
+    sim = SimStepper("group", seed=5)
+    expected: dict[float, bytes] = {}
+    for _ in range(n + 20):
+        obs = sim.observe()
+        twist, _ = sim.pilot_act()
+        sim.advance(twist.v, twist.omega)
+        expected[obs.truth.header.stamp] = _strip_seq(obs.truth)
+    # Aligned by stamp: a first message published before the subscription
+    # reached the router would be missing, which says nothing of determinism.
+    assert got[0].header.stamp <= 0.2
+    for message in got[:n]:
+        assert _strip_seq(message) == expected[message.header.stamp]
