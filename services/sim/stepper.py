@@ -7,7 +7,7 @@ MCAP: `observe()` returns wire messages, `advance()` applies a command.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,6 +38,25 @@ class SimConfig:
     pilot: PilotConfig = field(default_factory=PilotConfig)
 
 
+def pilot_for_base(config: SimConfig) -> PilotConfig:
+    """The pilot's config with the base's own limits and control period.
+
+    The world's RobotLimits is the one source of truth: a pilot that believed
+    in other limits would demonstrate commands the base cannot execute.
+    """
+    limits, world = config.world.robot, config.world
+    return replace(
+        config.pilot,
+        v_min=limits.v_min,
+        v_max=limits.v_max,
+        omega_max=limits.omega_max,
+        accel=limits.accel,
+        decel=limits.decel,
+        angular_accel=limits.alpha,
+        dt=world.dt,
+    )
+
+
 @dataclass(frozen=True)
 class Observation:
     """Everything the simulated robot emits at one tick, stamped alike."""
@@ -59,7 +78,9 @@ class SimStepper:
         self.clock_offset = 0.0
         self.world = World(task, self.config.world, seed=stream_seed(seed, 0, "world"))
         self.sensors = SensorSuite(self.config.sensors, seed=stream_seed(seed, 0, "sensors"))
-        self.pilot = ExpertPilot(task, self.config.pilot, seed=stream_seed(seed, 0, "pilot"))
+        self.pilot = ExpertPilot(
+            task, pilot_for_base(self.config), seed=stream_seed(seed, 0, "pilot")
+        )
         self.last_action: PilotAction | None = None
         self._target_sent: int | None = None
         self.new_episode()
