@@ -5,7 +5,9 @@
 
 The pilot drives the world directly (no sensors, perception or safety in the loop:
 this measures the demonstrator, not the stack), with its human imperfections on (the
-PilotConfig defaults) and Wizard-of-Oz off unless --set says otherwise.
+PilotConfig defaults) and Wizard-of-Oz off unless --set says otherwise. The base's
+limits (v_max, accelerations, ...) are the world's RobotLimits, copied into the pilot's
+config as the stepper does (pilot_for_base): --set cannot make them disagree.
 
 Metrics, per task, and how they are defined:
 
@@ -54,6 +56,7 @@ from typing import Any
 from services.sim.expert import ExpertPilot, PilotConfig
 from services.sim.sensors import LaserConfig, RgbdConfig, RgbdDetector
 from services.sim.state import TASKS, Task, WorldState, to_robot_frame, wrap_angle
+from services.sim.stepper import SimConfig, pilot_for_base
 from services.sim.world import World, WorldConfig
 from telesocial.config import from_dict, to_dict, with_overrides
 
@@ -176,6 +179,8 @@ def run_episode(
     """One closed-loop episode of the pilot in the world, measured."""
     world = World(task, world_config, seed=seed)
     state = world.reset(seed=seed, episode=episode)
+    # The base's limits come from the world (RobotLimits), as in the stepper.
+    pilot_config = pilot_for_base(SimConfig(world=world.config, pilot=pilot_config))
     pilot = ExpertPilot(task, pilot_config, seed=seed)
     pilot.reset(state, seed=seed * 100_003 + episode)
     result = EpisodeResult(task=task, seed=seed, episode=episode, variant=world.variant)

@@ -41,8 +41,13 @@ class RobotLimits:
 
     # Reversing is slow and short: the base has no rear camera for the pilot.
     v_min: float = -0.2
-    # About a slow walking pace, the top speed of common telepresence bases.
-    v_max: float = 0.6
+    # A brisk walk. The base must keep up with people walking at up to 1.2 m/s (the follow
+    # task, DBSoC §II-B) and close a gap behind them, so its top speed is about theirs, as
+    # on robots built to follow or guide people (0.6 m/s would fall behind any walker
+    # faster than a stroll). Near people the pilot drives far slower than this itself:
+    # PilotConfig.cruise_speed, slow_speed. Reverse, turn rate and accelerations are
+    # unchanged: they are about stability and the pilot's video, not about keeping up.
+    v_max: float = 1.2
     # Turning faster blurs the pilot's video and unsettles people nearby.
     omega_max: float = 1.2
     # A tall, top-heavy base speeds up gently so it does not rock.

@@ -14,8 +14,9 @@ class PilotConfig:
     """The demonstrator's parameters. Distances in metres, angles in radians, times in s."""
 
     # --- The base (the telepresence robot's own limits; the pilot never asks for more).
-    #: Forward speed limit of the base.
-    v_max: float = 0.6
+    #: Forward speed limit of the base (services.sim.world.RobotLimits, which the stepper
+    #: and the evaluation copy in): a brisk walk, so that it can follow walkers.
+    v_max: float = 1.2
     #: Reverse speed limit (negative): the base backs up slowly.
     v_min: float = -0.2
     #: Turn-rate limit of the base.
@@ -65,6 +66,11 @@ class PilotConfig:
     free_distance: float = 2.0
     #: The speed near people: a slow stroll.
     slow_speed: float = 0.4
+    #: The pilot's own top speed on its way to a pose (group, approach), with nobody
+    #: near: a slow walking pace, as a pilot drives among conversations, whatever the
+    #: base could do. Only following a walking pair (matching their pace) or a
+    #: deliberate "too fast" goes beyond it, up to v_max.
+    cruise_speed: float = 0.6
     #: Paths keep this far (centre to centre) from people: 0.55 m of bodies, 0.35 m of space.
     path_clearance: float = 0.9
     #: Paths keep this far outside an o-space's members: the same body + space margin.
@@ -205,6 +211,7 @@ class PilotConfig:
             < self.align_tolerance
             < self.realign_tolerance,
             "slow_distance < free_distance": self.slow_distance < self.free_distance,
+            "0 < slow_speed <= cruise_speed": 0 < self.slow_speed <= self.cruise_speed,
             "0 <= reaction_delay_min <= reaction_delay_max": 0
             <= self.reaction_delay_min
             <= self.reaction_delay_max,

@@ -105,10 +105,13 @@ class PoseController:
         return 0.0, align_rate(theta, goal[2], cfg)
 
 
-def social_speed_cap(nearest: float, cfg: PilotConfig) -> float:
-    """Full speed in free space, walking pace near people (distance centre to centre)."""
+def social_speed_cap(nearest: float, cfg: PilotConfig, top: float | None = None) -> float:
+    """`top` (the cruise speed unless given; never over the base's v_max) in free space,
+    a slow stroll near people (distance centre to centre)."""
+    top = min(cfg.v_max, cfg.cruise_speed if top is None else top)
+    slow = min(cfg.slow_speed, top)
     s = clip((nearest - cfg.slow_distance) / (cfg.free_distance - cfg.slow_distance), 0.0, 1.0)
-    return cfg.slow_speed + s * (cfg.v_max - cfg.slow_speed)
+    return slow + s * (top - slow)
 
 
 def brake_for_obstacles(

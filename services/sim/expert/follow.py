@@ -19,6 +19,12 @@ from services.sim.state import Person, WorldState, wrap_angle
 
 #: Off the radial by this much, a robot touching a disc slides round it and away.
 SLIDE_ANGLE = math.radians(70.0)
+#: Once the pair is this share of the half-FOV off the heading, looking at them comes first.
+FOV_GUARD = 0.7
+#: The line of sight's turn rate is figured as if the pair were at least this far away.
+LOOK_MIN_RANGE = 0.8
+#: A slide off a disc this far off the pair goes ahead even when they are leaving the view.
+SLIDE_LOOK_LIMIT = math.radians(60.0)
 
 
 class FollowBehaviour(Behaviour):
@@ -30,6 +36,9 @@ class FollowBehaviour(Behaviour):
         self.desired = self.cfg.follow_distance
         self._detour: list[tuple[float, float]] = []
         self._detour_disc: Circle = (0.0, 0.0, 0.0)
+        #: Sliding off a disc it is too close to (which must not wait for the pair).
+        self._sliding = False
+        self._slide_from = (0.0, 0.0)
 
     def ospace(self) -> OSpace | None:
         if self.centre is None:
@@ -67,7 +76,7 @@ class FollowBehaviour(Behaviour):
             cfg.follow_clearance,
         )
         goal: Pose = (cx - self.desired * ux, cy - self.desired * uy, math.atan2(uy, ux))
-        look = self._look_at(state, view, pair, ux, uy)
+        look, look_rate = self._look_at(state, view, pair, ux, uy)
         circles = other_circles(state, view, {p.id for p in pair}, cfg)
         # What matters is the line of sight to the pair, not to the spot short of them.
         steer = self._detour_heading(view, circles, (cx, cy), look)
@@ -75,7 +84,20 @@ class FollowBehaviour(Behaviour):
             # Going round would lose sight of them: hold and watch (the brake keeps the robot
             # off the obstacle) until they are far enough that it must go round.
             steer = look
-        return Intent(goal=goal, command=self._pursue(view, pair, rho, ux, uy, theta, steer))
+        elif self._sliding and abs(wrap_angle(steer - look)) >= SLIDE_LOOK_LIMIT:
+            # Pinned against it on the pair's side: back off it while turning to them.
+            v, omega = self._pursue(view, pair, rho, ux, uy, theta, look, look_rate)
+            bx, by = self._slide_from
+            ahead = math.cos(theta) * (bx - view.pose[0]) + math.sin(theta) * (by - view.pose[1])
+            return Intent(goal=goal, command=(cfg.v_min if ahead > 0.0 else min(v, 0.0), omega))
+        elif abs(wrap_angle(look - theta)) > FOV_GUARD * cfg.camera_fov / 2 and not self._sliding:
+            # They are about to leave the picture: keeping them in it comes first, so the
+            # detour may only lead the heading a little off them (the brake and the slide
+            # keep the robot off what it goes round).
+            limit = FOV_GUARD * cfg.camera_fov / 2
+            steer = look + clip(wrap_angle(steer - look), -limit, limit)
+        command = self._pursue(view, pair, rho, ux, uy, theta, steer, look_rate)
+        return Intent(goal=goal, command=command)
 
     def _detour_heading(
         self, view: View, circles: list[Circle], spot: tuple[float, float], look: float
@@ -84,6 +106,11 @@ class FollowBehaviour(Behaviour):
         it, on a side chosen once and kept until the way is clear."""
         cfg = self.cfg
         here = view.pose[:2]
+        self._sliding = False
+        if self._detour and math.dist(self._detour_disc[:2], here) < self._detour_disc[2]:
+            # Pushed inside the disc (a brake, a hand): the planned arc would scrape along
+            # it, and the brake would hold the robot there; slide off instead (below).
+            self._detour = []
         if self._detour:
             while self._detour and math.dist(self._detour[0], here) < cfg.waypoint_radius:
                 self._detour.pop(0)
@@ -102,6 +129,7 @@ class FollowBehaviour(Behaviour):
             # Already too close to go round it by a plan: slide off along its edge (a little
             # outwards), on the side nearer where the pilot wants to look.
             sides = (away + SLIDE_ANGLE, away - SLIDE_ANGLE)
+            self._sliding, self._slide_from = True, (disc[0], disc[1])
             return min(sides, key=lambda h: abs(wrap_angle(h - look)))
         options = [arc_detour(here, spot, disc, side) for side in (1, -1)]
         self._detour = min(options, key=lambda d: path_length(here, [*d, spot]))
@@ -111,17 +139,24 @@ class FollowBehaviour(Behaviour):
 
     def _look_at(
         self, state: WorldState, view: View, pair: list[Person], ux: float, uy: float
-    ) -> float:
+    ) -> tuple[float, float]:
         """The heading that keeps the pair in the camera: their centre, or, when the two
-        are too far apart to fit in the picture, the target."""
+        are too far apart to fit in the picture, the target; and how fast that heading
+        turns as they walk (rad/s), which the turn feeds forward."""
         x, y, _ = view.pose
         bearings = [math.atan2(p.y - y, p.x - x) for p in pair]
         centre = math.atan2(uy, ux)
         spread = max((abs(wrap_angle(b - centre)) for b in bearings), default=0.0)
-        if spread <= 0.4 * self.cfg.camera_fov:
-            return centre
         target = state.person(state.target_id) if state.target_id is not None else None
-        return math.atan2(target.y - y, target.x - x) if target is not None else centre
+        if spread <= 0.4 * self.cfg.camera_fov or target is None:
+            # The (led) centre may be close even when the two are not: floor the distance
+            # the line of sight's turn is figured at.
+            vx, vy = self.velocity
+            rho = max(math.hypot(self.centre[0] - x, self.centre[1] - y), LOOK_MIN_RANGE)
+            return centre, (ux * vy - uy * vx) / rho
+        dx, dy = target.x - x, target.y - y
+        d2 = max(dx * dx + dy * dy, LOOK_MIN_RANGE**2)
+        return math.atan2(dy, dx), (dx * target.vy - dy * target.vx) / d2
 
     def _pursue(
         self,
@@ -132,21 +167,23 @@ class FollowBehaviour(Behaviour):
         uy: float,
         theta: float,
         steer: float,
+        look_rate: float,
     ) -> tuple[float, float]:
         """Turn to `steer`, close the distance error, and feed the pair's pace forward."""
         cfg = self.cfg
         vx, vy = self.velocity
         away = vx * ux + vy * uy  # how fast they draw away along the line of sight
-        across = ux * vy - uy * vx  # ...and sideways, which turns that line
         alpha = wrap_angle(steer - theta)
-        omega = clip(cfg.k_alpha * alpha + across / rho, -cfg.omega_max, cfg.omega_max)
+        omega = clip(cfg.k_alpha * alpha + look_rate, -cfg.omega_max, cfg.omega_max)
         speed = away + cfg.k_follow * (rho - self.desired)
         x, y, _ = view.pose
         nearest_pair = min(math.hypot(p.x - x, p.y - y) for p in pair)
-        # Slow near others; near the pair itself only the closing speed is social.
+        # Slow near others (a walker's pace is fine in free space: the pair walks it too);
+        # near the pair itself only the closing speed is social.
         cap = min(
-            social_speed_cap(view.nearest(frozenset(p.id for p in pair)), cfg),
+            social_speed_cap(view.nearest(frozenset(p.id for p in pair)), cfg, cfg.v_max),
             max(away, 0.0) + social_speed_cap(nearest_pair, cfg),
+            cfg.v_max,
         )
         if speed >= 0.0:
             return min(speed, cap) * cone_gate(alpha, cfg.follow_cone), omega
