@@ -33,6 +33,7 @@ from schemas.messages import (
     Twist,
 )
 from services.perception.ground_truth import GroundTruthPerception
+from services.safety.limiter import SafetyLimiter
 from services.sim.state import Task, WorldState
 from services.sim.stepper import Observation, SimConfig, SimStepper
 
@@ -89,8 +90,9 @@ class GroundTruthTracks:
 class PassThroughSafety:
     """No limiter: the chosen command goes to the base as it is.
 
-    A stand-in only until services/safety exists; the world still clamps the
-    command to the base's own velocity and acceleration limits.
+    For experiments without the limiter (the default is services/safety's
+    SafetyLimiter); the world still clamps the command to the base's own
+    velocity and acceleration limits.
     """
 
     def reset(self) -> None:
@@ -161,7 +163,8 @@ class LockstepRunner:
         self.sim = SimStepper(task, config, seed=seed)
         self.perception = perception or GroundTruthTracks()
         self.policy = policy
-        self.safety = safety or PassThroughSafety()
+        # The live stack's limiter, so lockstep and live give the same base commands.
+        self.safety = safety or SafetyLimiter()
         self.writer = writer
         self.summary = RunSummary(task=task, seed=seed)
         self._episode_steps = 0

@@ -1,0 +1,111 @@
+"""`python -m services.safety`: the SafetyLimiter live, the only path to the base.
+
+Subscribes pilot/cmd_vel, policy/cmd_vel, perception/tracks, sensors/laser and
+safety/estop; publishes base/cmd_vel on its own 20 Hz timer every tick (zeros
+when idle: the base always hears from safety) and safety/status at 5 Hz and on
+every change; answers safety/control:
+
+    {"op": "status"}                               the limiter's state and counters
+    {"op": "estop", "reason": ..., "origin": ...}  engage the latch (also: an EStop put)
+    {"op": "reset", "reason": ..., "origin": ...}  release it: the one reset path
+
+Inputs are timed on arrival (monotonic clock), not by their header stamps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from schemas.messages import Detections, EStop, SafetyStatus, Tracks, Twist
+from services.safety.config import SafetyConfig
+from services.safety.limiter import SafetyLimiter
+from telesocial.config import load_file
+from telesocial.node import Node
+from telesocial.service import service_main
+
+#: safety/status goes out every this many ticks (20 Hz / 4 = 5 Hz), and on change.
+STATUS_EVERY = 4
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--safety-config", type=Path, help="SafetyConfig overrides, JSON or YAML")
+
+
+class SafetyService:
+    """The limiter wired to a node; one lock keeps base/cmd_vel in tick order."""
+
+    def __init__(self, node: Node, limiter: SafetyLimiter) -> None:
+        self.node = node
+        self.limiter = limiter
+        self._lock = threading.Lock()
+        self._ticks = 0
+        self._last_status: tuple[object, ...] | None = None
+
+    def tick(self) -> None:
+        with self._lock:
+            twist, status = self.limiter.tick(time.monotonic())
+            self.node.publish("base/cmd_vel", twist)
+            self._ticks += 1
+            self._maybe_status(status)
+
+    def _maybe_status(self, status: SafetyStatus) -> None:
+        # Reasons flicker tick to tick (accel, alpha); a change of state is news.
+        summary = (status.state, status.source, status.estop_latched)
+        if summary != self._last_status or self._ticks % STATUS_EVERY == 0:
+            self._last_status = summary
+            self.node.publish("safety/status", status)
+
+    def on_estop(self, message: EStop) -> None:
+        self.limiter.on_estop(message, time.monotonic())
+        if message.engage:
+            self.tick()  # the zero goes out now, not at the next tick
+
+    def control(self, request: dict[str, Any]) -> dict[str, Any]:
+        op = request.get("op", "status")
+        reason = str(request.get("reason", ""))
+        origin = str(request.get("origin", "control"))
+        if op == "estop":
+            self.limiter.engage_estop(reason or "estop query", origin, time.monotonic())
+            self.tick()
+        elif op == "reset":
+            self.limiter.reset_estop(reason, origin, time.monotonic())
+            self.tick()
+        elif op != "status":
+            raise ValueError(f"unknown op {op!r}; known: status, estop, reset")
+        return {"op": op, **self.limiter.status_dict()}
+
+
+def start(node: Node, ns: argparse.Namespace) -> None:
+    config = load_file(SafetyConfig, ns.safety_config) if ns.safety_config else SafetyConfig()
+    limiter = SafetyLimiter(config)
+    service = SafetyService(node, limiter)
+
+    def on_pilot(twist: Twist) -> None:
+        limiter.on_pilot(twist, time.monotonic())
+
+    def on_policy(twist: Twist) -> None:
+        limiter.on_policy(twist, time.monotonic())
+
+    def on_tracks(tracks: Tracks) -> None:
+        limiter.on_tracks(tracks, time.monotonic())
+
+    def on_laser(laser: Detections) -> None:
+        limiter.on_laser(laser, time.monotonic())
+
+    # Small queues: only the newest command or frame matters; an e-stop is never dropped.
+    node.subscribe("pilot/cmd_vel", on_pilot, capacity=4)
+    node.subscribe("policy/cmd_vel", on_policy, capacity=4)
+    node.subscribe("perception/tracks", on_tracks, capacity=2)
+    node.subscribe("sensors/laser", on_laser, capacity=2)
+    node.subscribe("safety/estop", service.on_estop, capacity=64)
+    node.queryable("safety/control", service.control)
+    node.every(config.period, service.tick, name="safety")
+
+
+if __name__ == "__main__":
+    sys.exit(service_main("safety", start, description=__doc__ or "", add_args=add_args))

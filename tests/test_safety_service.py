@@ -1,0 +1,98 @@
+"""The real safety service as a subprocess: 20 Hz never silent, e-stop, and the
+watchdog outliving a policy killed (kill -9) or frozen (SIGSTOP) 20 times each."""
+
+from __future__ import annotations
+
+import time
+
+from bench.safety_watchdog import Harness, bound, run_series, summary
+from schemas.codec import decode
+from schemas.messages import EStop, Header, Twist
+from telesocial.node import Node
+from telesocial.zenoh_config import ZenohArgs
+from tests.helpers import wait_for
+
+ROUNDS = 20
+#: Only the stop is under test: a quick ramp up keeps 40 rounds inside ~20 s.
+FAST_UP = {"accel": 6.0}
+
+
+def test_kill_and_sigstop_of_the_policy_stop_the_base_in_time_every_time(router: str) -> None:
+    results = run_series(router, ROUNDS, FAST_UP)
+    limit = bound(Harness(router, "unused", dict(FAST_UP)).config)
+    for name, latencies in results.items():
+        print("\n" + summary(name, latencies, limit))
+        assert len(latencies) == ROUNDS
+        assert max(latencies) <= limit, (name, sorted(latencies))
+
+
+def test_base_cmd_vel_at_20_hz_zeros_when_idle_and_estop_latches(router: str) -> None:
+    harness = Harness(router, "estopbot").open()
+    args = ZenohArgs(mode="client", connect=[router], robot="estopbot")
+    try:
+        with Node("tester", args, handle_signals=False, announce=False) as node:
+            base = node.subscribe("base/cmd_vel", capacity=4096)
+            status = node.subscribe("safety/status", capacity=4096)
+            time.sleep(1.0)
+            idle = base.inbox.drain()
+            assert 17 <= len(idle) <= 23, len(idle)  # 20 Hz, never silent
+            statuses = status.inbox.drain()
+            assert 4 <= len(statuses) <= 8, len(statuses)  # 5 Hz (+ on change)
+
+            def command(v: float) -> None:
+                node.publish(
+                    "policy/cmd_vel", Twist(header=Header(), v=v, omega=0.0, source="policy")
+                )
+
+            def latest_v() -> float:
+                msg = base.latest()
+                return float("nan") if msg is None else msg.v
+
+            seen: list[float] = []
+            assert wait_for(lambda: (command(0.3), seen.append(latest_v()))[1] or seen[-1] > 0.2)
+            # E-stop on the topic: zero within one output period (plus transport).
+            base.inbox.drain()
+            sent = time.monotonic()
+            node.publish("safety/estop", EStop(header=Header(), reason="test", origin="pytest"))
+            zero_at = None
+            while time.monotonic() - sent < 1.0:
+                msg = base.recv(timeout=0.2)
+                if msg is not None and msg.v == 0.0:
+                    zero_at = time.monotonic() - sent
+                    break
+            assert zero_at is not None and zero_at <= 0.05 + 0.05, zero_at
+            print(f"\ne-stop (topic) -> base v == 0 after {zero_at * 1000:.1f} ms")
+            # 1,000 commands after it: no motion.
+            base.inbox.drain()
+            for k in range(1000):
+                command(0.5)
+                if k % 4 == 3:
+                    time.sleep(0.002)  # paced for the 4-deep command queue
+            time.sleep(0.5)
+            raws = base.inbox.drain()
+            after = [decode(raw.payload, Twist) for raw in raws]
+            assert after and all(m.v == 0.0 and m.omega == 0.0 for m in after)
+            assert all(m.limits == ["estop"] for m in after)
+            # A topic reset is ignored; the status says why.
+            node.publish("safety/estop", EStop(header=Header(), engage=False, origin="pytest"))
+            [reply] = node.query("safety/control", {"op": "status"})
+            assert reply.ok and reply.data["estop_latched"] is True
+            assert reply.data["counters"]["ignored_topic_resets"] == 1
+            # A few may still drop from the small command queue under load (the Node
+            # counts them); tests/test_safety_limiter.py feeds all 1,000 to the limiter.
+            assert reply.data["counters"]["ignored_estopped"] >= 950
+            # The explicit reset, then motion only on a new command.
+            [reply] = node.query("safety/control", {"op": "reset", "origin": "pytest"})
+            assert reply.ok and reply.data["estop_latched"] is False
+            time.sleep(0.2)
+            assert all(decode(r.payload, Twist).v == 0.0 for r in base.inbox.drain())
+            seen.clear()
+            assert wait_for(lambda: (command(0.3), seen.append(latest_v()))[1] or seen[-1] > 0.2)
+            # E-stop by query: the reply already says latched.
+            [reply] = node.query("safety/control", {"op": "estop", "reason": "q"})
+            assert reply.ok and reply.data["estop_latched"] and reply.data["state"] == "estop"
+            assert wait_for(lambda: (m := status.latest()) is not None and m.state == "estop")
+            [bad] = node.query("safety/control", {"op": "fly"})
+            assert not bad.ok and "unknown op" in bad.data["error"]
+    finally:
+        harness.close()
