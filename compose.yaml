@@ -32,12 +32,24 @@ services:
     restart: unless-stopped
     networks: [telesocial]
 
-  # The simulated world with the expert pilot in the loop. `--drive pilot`: the
-  # world executes the pilot's command itself until a safety service relays
-  # base/cmd_vel (then drop the flag: the default is to obey base/cmd_vel).
+  # The simulated world with the expert pilot in the loop. It obeys base/cmd_vel,
+  # so the live path is pilot -> safety -> base/cmd_vel -> sim.
   sim:
     <<: *service
-    command: ["python", "-m", "services.sim", "--task", "group", "--drive", "pilot"]
+    command: ["python", "-m", "services.sim", "--task", "group"]
+
+  # The safety limiter, the only path to the base: mux, limits, proximity, watchdog,
+  # e-stop; base/cmd_vel at 20 Hz, never silent. `telesocial estop [--reset]`.
+  safety:
+    <<: *service
+    command: ["python", "-m", "services.safety"]
+
+  # Records everything under the robot prefix to ./recordings (MCAP, rotated,
+  # flushed every 0.5 s); control it with `telesocial record start|stop|split|status`.
+  recorder:
+    <<: *service
+    command: ["python", "-m", "services.recorder", "--dir", "recordings"]
+    volumes: ["./recordings:/app/recordings"]
 
   # Adding a service takes three lines (tests/test_compose_file.py checks that
   # services/<name> exists and that the shared part is there):

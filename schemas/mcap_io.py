@@ -25,6 +25,7 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import IO, Any, BinaryIO, Literal
 
 import zstandard
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Footer, Metadata, Schema
@@ -56,9 +57,19 @@ _COMPRESSION: dict[str, CompressionType] = {
 }
 _MAX_TIME_NS = 2**64 - 1
 _MAX_SEQUENCE = 2**32 - 1
+#: A Message record's bytes besides its data: opcode, length, channel id,
+#: sequence, log time, publish time.
+_MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 #: What reading the torn tail of a crashed recording can raise: short reads,
 #: bad lengths, a chunk whose CRC or compressed stream is cut off.
 _TORN = (McapError, EOFError, struct.error, ValueError, RuntimeError, zstandard.ZstdError)
+
+
+def _record_size(record: Channel | Schema) -> int:
+    """The bytes a record takes in a chunk, as the mcap writer serialises it."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.count
 
 
 def _library() -> str:
@@ -171,7 +182,12 @@ class McapWriter:
         chunk_size: int = 64 * 1024,
         compression: Compression = "zstd",
         metadata: dict[str, str] | None = None,
+        strict_chunks: bool = False,
     ) -> None:
+        """`strict_chunks`: end a chunk *before* a message that would take it past
+        `chunk_size` (the mcap writer ends it only after, so a chunk can exceed it
+        by one message). Only a single message larger than `chunk_size` then makes
+        a larger chunk, alone. The recorder uses it for its 64 KiB bound."""
         if compression not in _COMPRESSION:
             raise ValueError(f"compression {compression!r} is not one of {sorted(_COMPRESSION)}")
         if chunk_size <= 0:
@@ -182,6 +198,11 @@ class McapWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
         self._closed = False
+        self._chunk_size = chunk_size
+        self._strict = strict_chunks
+        #: Bytes of records in the chunk in progress (mirrors the mcap writer's
+        #: chunk builder, which it does not expose).
+        self._pending = 0
         self._owned: IO[bytes] | None = None
         if isinstance(output, str | os.PathLike):
             self._owned = open(output, "wb")  # closed by close()
@@ -236,14 +257,18 @@ class McapWriter:
         log_time_ns: int,
         publish_time_ns: int,
         sequence: int,
+        message_encoding: str = MessageEncoding.JSON,
     ) -> None:
         """Write bytes already encoded as JSON (the recorder's path, straight off Zenoh).
 
         The bytes are recorded as received, not decoded: a recording keeps what
         was on the wire, and readers reject bad records (see `McapReader`).
-        The schema name must be a known message type.
+        The schema name must be a known message type, or "" for a key outside
+        the topic table: a schema-less channel (schema id 0) of
+        `message_encoding`, which `McapReader` rejects like any untyped record.
         """
-        type_for(schema_name)
+        if schema_name:
+            type_for(schema_name)
         self._add(
             topic,
             schema_name,
@@ -251,6 +276,7 @@ class McapWriter:
             _check_ns(log_time_ns, "log_time_ns"),
             _check_ns(publish_time_ns, "publish_time_ns"),
             _check_sequence(sequence),
+            message_encoding,
         )
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -266,6 +292,7 @@ class McapWriter:
         with self._lock:
             self._check_open()
             self._writer.flush()
+            self._pending = 0
 
     def close(self) -> None:
         """Write the summary and close the file (a stream passed in stays open)."""
@@ -319,11 +346,14 @@ class McapWriter:
         log_ns: int,
         publish_ns: int,
         sequence: int | None,
+        message_encoding: str = MessageEncoding.JSON,
     ) -> None:
         key, relative = self._names(topic)
         with self._lock:
             self._check_open()
-            channel = self._channel(key, relative, schema_name)
+            if self._strict:
+                self._make_room(key, relative, schema_name, message_encoding, len(data))
+            channel = self._channel(key, relative, schema_name, message_encoding)
             if sequence is None:
                 sequence = channel.count & _MAX_SEQUENCE
             else:
@@ -332,8 +362,38 @@ class McapWriter:
                 channel.id, log_time=log_ns, data=data, publish_time=publish_ns, sequence=sequence
             )
             channel.count += 1
+            self._pending += _MESSAGE_OVERHEAD + len(data)
+            if self._pending > self._chunk_size:
+                self._pending = 0  # the mcap writer ended the chunk after this message
 
-    def _channel(self, key: str, relative: str, schema_name: str) -> _Channel:
+    def _make_room(
+        self, key: str, relative: str, schema_name: str, encoding: str, size: int
+    ) -> None:
+        """End the chunk in progress if this message (and the channel and schema
+        records a new key adds to the chunk) would not fit in it."""
+        if key not in self._channels:
+            size += _record_size(
+                Channel(
+                    id=0,
+                    topic=key,
+                    message_encoding=encoding,
+                    schema_id=0,
+                    metadata={"key": relative},
+                )
+            )
+            if schema_name and schema_name not in self._schemas:
+                data = json_schema_bytes(type_for(schema_name))
+                size += _record_size(
+                    Schema(id=0, name=schema_name, encoding=SchemaEncoding.JSONSchema, data=data)
+                )
+        size += _MESSAGE_OVERHEAD
+        if self._pending and self._pending + size > self._chunk_size:
+            self._writer.flush()
+            self._pending = 0
+
+    def _channel(
+        self, key: str, relative: str, schema_name: str, encoding: str = MessageEncoding.JSON
+    ) -> _Channel:
         channel = self._channels.get(key)
         if channel is None:
             known = TOPICS.get(relative)
@@ -343,8 +403,8 @@ class McapWriter:
                 )
             channel_id = self._writer.register_channel(
                 topic=key,
-                message_encoding=MessageEncoding.JSON,
-                schema_id=self._schema_id(schema_name),
+                message_encoding=encoding,
+                schema_id=self._schema_id(schema_name) if schema_name else 0,
                 metadata={"key": relative},
             )
             channel = self._channels[key] = _Channel(channel_id, key, relative, schema_name)

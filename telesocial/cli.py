@@ -167,6 +167,29 @@ def build_parser() -> argparse.ArgumentParser:
     topics = sub.add_parser("topics", help="print the topic table")
     topics.set_defaults(func=cmd_topics)
 
+    def cmd_estop(ns: argparse.Namespace) -> int:
+        # Engage (or --reset) the safety latch through safety/control; the reply is proof.
+        request = {"op": "reset" if ns.reset else "estop", "reason": ns.reason, "origin": "cli"}
+        with _client_node(ns, "estop") as node:
+            replies = node.query("safety/control", request, timeout=ns.timeout)
+        for reply in replies:
+            print(json.dumps(reply.data, indent=2))
+        if not any(r.ok for r in replies):
+            print("telesocial estop: no safety service answered", file=sys.stderr)
+            return 1
+        return 0
+
+    estop = sub.add_parser("estop", help="engage the safety e-stop latch (or --reset it)")
+    _add_client_args(estop)
+    estop.add_argument("--reset", action="store_true", help="release the latch")
+    estop.add_argument("--reason", default="", help="why, recorded in the safety status")
+    estop.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a reply")
+    estop.set_defaults(func=cmd_estop)
+
+    from services.recorder.cli import add_record_parser
+
+    add_record_parser(sub)  # `record start|stop|split|status` and `recover IN OUT`
+
     def cmd_render(ns: argparse.Namespace) -> int:
         # Imported here: OpenCV would slow every other subcommand's start.
         from evaluation.render import render_main
