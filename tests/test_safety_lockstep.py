@@ -38,6 +38,9 @@ class Watching:
     def __init__(self, limiter: SafetyLimiter) -> None:
         self.limiter = limiter
         self.log: list[tuple[float, bool, float]] = []  # (stamp, person in stop zone, base v)
+        #: The robot's own speed at each tick, set once the runner exists.
+        self.robot_v: list[float] = []
+        self.world = None
 
     def reset(self) -> None:
         self.limiter.reset()
@@ -50,6 +53,8 @@ class Watching:
             for t in tracks.tracks
         )
         self.log.append((now, in_zone, out.v))
+        if self.world is not None:
+            self.robot_v.append(self.world.state.robot.v)
         return out
 
 
@@ -57,16 +62,25 @@ class Watching:
 def test_a_person_in_the_stop_zone_stops_the_base_within_0_3_s(task: str) -> None:
     safety = Watching(SafetyLimiter(SafetyConfig()))
     runner = LockstepRunner(task, seed=3, policy=ChargePolicy(), safety=safety)
+    safety.world = runner.sim.world
     runner.run(300)
     entries = [k for k, (_, zone, _) in enumerate(safety.log) if zone and not safety.log[k - 1][1]]
     assert entries, "the policy never brought anyone into the stop zone"
-    delays = []
+    delays, halts = [], []
     for k in entries:
         stamp = safety.log[k][0]
         stop = next(s for s, _, v in safety.log[k:] if v <= 0.0)
         delays.append(stop - stamp)
-    print(f"\n{task}: {len(entries)} stop-zone entries, command zero after max {max(delays):.2f} s")
+        # The base itself, not only the command: its speed (sampled before each
+        # step, so +1 tick) back at zero.
+        halt = next(j for j in range(k, len(safety.robot_v)) if safety.robot_v[j] <= 1e-9)
+        halts.append(safety.log[halt][0] - stamp)
+    print(
+        f"\n{task}: {len(entries)} stop-zone entries, command zero after max {max(delays):.2f} s,"
+        f" base at rest after max {max(halts):.2f} s"
+    )
     assert max(delays) <= 0.3
+    assert max(halts) <= 0.3
     assert runner.summary.collisions == 0
 
 
