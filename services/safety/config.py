@@ -1,7 +1,7 @@
 """SafetyConfig: the limiter's typed configuration, defaults and why.
 
 Velocity and acceleration defaults are read from the simulated base's own
-envelope (services/sim/world.py RobotLimits, the one source of truth, as the
+envelope (telesocial/robot.py RobotLimits, the one source of truth, as the
 expert pilot's are): the limiter must never ask for more than the base can do,
 and asking for less would make live runs differ from the world the expert
 demonstrates in. A real base sets its own in a --safety-config file.
@@ -54,7 +54,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from services.sim.world import RobotLimits
+from telesocial.robot import RobotLimits
 
 _BASE = RobotLimits()
 
