@@ -95,7 +95,7 @@ def start(node: Node, ns: argparse.Namespace) -> None:
             seen["dropped"] = total
         recorder.note_inbox_drops(total)
 
-    node.every(0.25, drops, name="drops")
+    node.every(0.25, drops, name="drop-watch")
     node.queryable("recorder/control", recorder.control)
     if not ns.no_autostart:
         recorder.start(ns.name)
