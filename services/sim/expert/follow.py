@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 from services.sim.expert.behaviour import Behaviour, group_members, other_circles
 from services.sim.expert.control import Pose, clip, cone_gate, social_speed_cap
@@ -26,8 +25,6 @@ FOV_GUARD = 0.7
 LOOK_MIN_RANGE = 0.8
 #: A slide off a disc this far off the pair goes ahead even when they are leaving the view.
 SLIDE_LOOK_LIMIT = math.radians(60.0)
-#: A follower holding back from going round a furniture leg stops this far outside its disc.
-HOLD_MARGIN = 0.2
 
 
 class FollowBehaviour(Behaviour):
@@ -42,11 +39,6 @@ class FollowBehaviour(Behaviour):
         #: Sliding off a disc it is too close to (which must not wait for the pair).
         self._sliding = False
         self._slide_from = (0.0, 0.0)
-        #: The side (+1 counter-clockwise, -1 clockwise) the robot goes round a disc on,
-        #: kept until the way past it is clear: replanning from scratch half-way round
-        #: can flip it and swing the robot across the obstacle.
-        self._side = 0
-        self._side_disc: Circle = (0.0, 0.0, 0.0)
 
     def ospace(self) -> OSpace | None:
         if self.centre is None:
@@ -91,21 +83,14 @@ class FollowBehaviour(Behaviour):
         if abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
             # Going round would lose sight of them: hold and watch (the brake keeps the robot
             # off the obstacle) until they are far enough that it must go round.
-            if os.environ.get("V","a")=="a" and self._hold_short(view) is not None and math.dist(self._detour_disc[:2], view.pose[:2]) < float(os.environ.get("LH","1.0")):
-                pass
-            else:
-                steer = look
-                hold = self._hold_short(view)
-                if hold is not None and os.environ.get("HS","1")=="1":
-                    v, omega = self._pursue(view, pair, rho, ux, uy, theta, look, look_rate)
-                    return Intent(goal=goal, command=(min(v, hold), omega))
+            steer = look
         elif self._sliding and abs(wrap_angle(steer - look)) >= SLIDE_LOOK_LIMIT:
             # Pinned against it on the pair's side: back off it while turning to them.
             v, omega = self._pursue(view, pair, rho, ux, uy, theta, look, look_rate)
             bx, by = self._slide_from
             ahead = math.cos(theta) * (bx - view.pose[0]) + math.sin(theta) * (by - view.pose[1])
             return Intent(goal=goal, command=(cfg.v_min if ahead > 0.0 else min(v, 0.0), omega))
-        elif abs(wrap_angle(look - theta)) > FOV_GUARD * cfg.camera_fov / 2 and not self._sliding and not (os.environ.get("FG","1")=="1" and self._hold_short(view) is not None and math.dist(self._detour_disc[:2], view.pose[:2]) < float(os.environ.get("LH","1.0"))):
+        elif abs(wrap_angle(look - theta)) > FOV_GUARD * cfg.camera_fov / 2 and not self._sliding:
             # They are about to leave the picture: keeping them in it comes first, so the
             # detour may only lead the heading a little off them (the brake and the slide
             # keep the robot off what it goes round).
@@ -137,38 +122,20 @@ class FollowBehaviour(Behaviour):
         near = [c for c in circles if math.dist(c[:2], here) < cfg.detour_horizon + c[2]]
         blocking = [c for c in near if cuts(here, spot, c)]
         if not blocking:
-            self._side = 0
             return look
         disc = min(blocking, key=lambda c: math.dist(c[:2], here))
         away = math.atan2(here[1] - disc[1], here[0] - disc[0])
         if math.dist(disc[:2], here) < disc[2]:
             # Already too close to go round it by a plan: slide off along its edge (a little
             # outwards), on the side nearer where the pilot wants to look.
-            self._sliding, self._slide_from = True, (disc[0], disc[1])
-            if self._side and math.dist(self._side_disc[:2], disc[:2]) < 1e-6:
-                # On the side it was going round by: turning back would swing it across.
-                return away + self._side * SLIDE_ANGLE
             sides = (away + SLIDE_ANGLE, away - SLIDE_ANGLE)
+            self._sliding, self._slide_from = True, (disc[0], disc[1])
             return min(sides, key=lambda h: abs(wrap_angle(h - look)))
-        if self._side and math.dist(self._side_disc[:2], disc[:2]) < 1e-6:
-            self._detour = arc_detour(here, spot, disc, self._side)
-        else:
-            options = {side: arc_detour(here, spot, disc, side) for side in (1, -1)}
-            self._side = min(options, key=lambda k: path_length(here, [*options[k], spot]))
-            self._detour = options[self._side]
-            self._side_disc = disc
+        options = [arc_detour(here, spot, disc, side) for side in (1, -1)]
+        self._detour = min(options, key=lambda d: path_length(here, [*d, spot]))
         self._detour_disc = disc
         wx, wy = self._detour[0]
         return math.atan2(wy - here[1], wx - here[0])
-
-    def _hold_short(self, view: View) -> float | None:
-        """While a detour round a furniture leg waits, the speed that stops the robot
-        `HOLD_MARGIN` outside the leg's disc (None when the detour is round anything else)."""
-        if not self._detour or self._detour_disc[2] != self.cfg.clutter_clearance:
-            return None
-        cx, cy, r = self._detour_disc
-        gap = math.hypot(cx - view.pose[0], cy - view.pose[1]) - r - HOLD_MARGIN
-        return math.sqrt(2.0 * self.cfg.brake_decel * max(gap, 0.0))
 
     def _look_at(
         self, state: WorldState, view: View, pair: list[Person], ux: float, uy: float
