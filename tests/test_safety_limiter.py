@@ -7,7 +7,8 @@ import math
 
 import pytest
 
-from schemas.messages import Detection, Detections, EStop, Header, Track, Tracks, Twist
+from schemas.messages import Detection, Detections, EStop, Header, Tracks, Twist
+from services.perception.ground_truth import make_track
 from services.safety import SafetyConfig, SafetyLimiter
 from telesocial.config import ConfigError, from_dict
 
@@ -28,19 +29,7 @@ def tracks(*points: tuple[float, float]) -> Tracks:
     return Tracks(
         header=Header(),
         tracks=[
-            Track(
-                id=k,
-                rho=math.hypot(x, y),
-                phi=math.atan2(y, x),
-                rho_dot=0.0,
-                phi_dot=0.0,
-                x=x,
-                y=y,
-                vx=0.0,
-                vy=0.0,
-                confidence=1.0,
-                age=1.0,
-            )
+            make_track(k, x, y, 0.0, 0.0, confidence=1.0, age=1.0, is_target=False)
             for k, (x, y) in enumerate(points)
         ],
     )

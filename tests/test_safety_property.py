@@ -26,7 +26,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from schemas.codec import encode
-from schemas.messages import Detection, Detections, Header, Track, Tracks, Twist
+from schemas.messages import Detection, Detections, Header, Tracks, Twist
+from services.perception.ground_truth import make_track
 from services.safety import SafetyConfig, SafetyLimiter
 
 EXAMPLES = 500
@@ -53,19 +54,7 @@ def _points_frame(points: tuple[tuple[float, float], ...], tracks: bool) -> Dete
     return Tracks(
         header=Header(),
         tracks=[
-            Track(
-                id=k,
-                rho=1.0,
-                phi=0.0,
-                rho_dot=0.0,
-                phi_dot=0.0,
-                x=x,
-                y=y,
-                vx=0.0,
-                vy=0.0,
-                confidence=1.0,
-                age=1.0,
-            )
+            make_track(k, x, y, 0.0, 0.0, confidence=1.0, age=1.0, is_target=False)
             for k, (x, y) in enumerate(points)
         ],
     )
