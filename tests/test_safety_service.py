@@ -75,7 +75,15 @@ def test_base_cmd_vel_at_20_hz_zeros_when_idle_and_estop_latches(router: str) ->
             assert all(m.limits == ["estop"] for m in after)
             # A topic reset is ignored; the status says why.
             node.publish("safety/estop", EStop(header=Header(), engage=False, origin="pytest"))
-            [reply] = node.query("safety/control", {"op": "status"})
+            replies: list = []
+
+            def status_counts_the_reset() -> bool:
+                # The put and the query travel separately: poll until the put is handled.
+                replies[:] = node.query("safety/control", {"op": "status"})
+                return bool(replies) and "ignored_topic_resets" in replies[0].data["counters"]
+
+            wait_for(status_counts_the_reset, timeout=5.0, step=0.05)
+            [reply] = replies
             assert reply.ok and reply.data["estop_latched"] is True
             assert reply.data["counters"]["ignored_topic_resets"] == 1
             # A few may still drop from the small command queue under load (the Node
