@@ -255,8 +255,9 @@ class FollowMeasure:
         self.v_max = cfg.v_max
         self.sensors = SensorRange()
         self.distance: list[float] = []
-        self.run = 0.0
-        self.longest = 0.0
+        # Counted in steps: a sum of 0.1 s steps drifts (20 of them are 2.0000000000000004).
+        self.run = 0
+        self.longest = 0
         self.in_range = 0
         self.too_fast = 0
 
@@ -272,15 +273,15 @@ class FollowMeasure:
         self.distance.append(math.hypot(cx - state.robot.x, cy - state.robot.y))
         if any(self.sensors.covers(state, p.x, p.y) for p in pair):
             self.in_range += 1
-            self.run = 0.0
+            self.run = 0
         else:
-            self.run += self.dt
+            self.run += 1
             self.longest = max(self.longest, self.run)
 
     def finish(self, result: EpisodeResult, world: World, pilot: Any) -> None:
         steps = max(1, len(self.distance))
         result.pair_distance = self.distance
-        result.longest_out_of_range = self.longest
+        result.longest_out_of_range = round(self.longest * self.dt, 6)
         result.in_range_fraction = self.in_range / steps
         result.pair_too_fast_fraction = self.too_fast / steps
 

@@ -61,8 +61,10 @@ class WalkingConfig:
     # a robot at a conversational 1-1.2 m moves them by centimetres only.
     standing_scale: float = 0.5
     # A robot pushes harder and from further than a person: walkers keep clear of it.
+    # At 0.3 m range, bystanders at 1 m/s still walked into a robot that had stopped
+    # (11 collision steps in 200 follow episodes); at 0.5 m none did.
     robot_strength: float = 5.0
-    robot_range: float = 0.3
+    robot_range: float = 0.5
     # Walls are hard and short-ranged, so people can still stand near one.
     wall_strength: float = 3.0
     wall_range: float = 0.15

@@ -25,6 +25,11 @@ FOV_GUARD = 0.7
 LOOK_MIN_RANGE = 0.8
 #: A slide off a disc this far off the pair goes ahead even when they are leaving the view.
 SLIDE_LOOK_LIMIT = math.radians(60.0)
+#: A slide ends this far outside the disc, not on its edge: a detour planned from the
+#: very edge heads back in at the first turn, and slide and detour take turns for seconds.
+SLIDE_EXIT_MARGIN = 0.1
+#: The heading error up to which a committed detour drives (it turns first beyond it).
+COMMITTED_CONE = math.radians(25.0)
 
 
 class FollowBehaviour(Behaviour):
@@ -39,6 +44,8 @@ class FollowBehaviour(Behaviour):
         #: Sliding off a disc it is too close to (which must not wait for the pair).
         self._sliding = False
         self._slide_from = (0.0, 0.0)
+        #: The detour planned as a slide ended: taken as planned, even off the pair.
+        self._committed = False
 
     def ospace(self) -> OSpace | None:
         if self.centre is None:
@@ -80,7 +87,11 @@ class FollowBehaviour(Behaviour):
         circles = other_circles(state, view, {p.id for p in pair}, cfg)
         # What matters is the line of sight to the pair, not to the spot short of them.
         steer = self._detour_heading(view, circles, (cx, cy), look)
-        if abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
+        if self._committed:
+            # Just slid off a disc: go round it as planned. Turning back to the pair first
+            # heads into the disc again, and slide, back-off and turn take turns for seconds.
+            pass  # steer stays the detour's
+        elif abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
             # Going round would lose sight of them: hold and watch (the brake keeps the robot
             # off the obstacle) until they are far enough that it must go round.
             steer = look
@@ -96,7 +107,10 @@ class FollowBehaviour(Behaviour):
             # keep the robot off what it goes round).
             limit = FOV_GUARD * cfg.camera_fov / 2
             steer = look + clip(wrap_angle(steer - look), -limit, limit)
-        command = self._pursue(view, pair, rho, ux, uy, theta, steer, look_rate)
+        # A committed detour starts at the disc's edge: turn onto it before driving, or the
+        # turn's arc cuts back into the disc.
+        cone = COMMITTED_CONE if self._committed else cfg.follow_cone
+        command = self._pursue(view, pair, rho, ux, uy, theta, steer, look_rate, cone)
         return Intent(goal=goal, command=command)
 
     def _detour_heading(
@@ -106,7 +120,7 @@ class FollowBehaviour(Behaviour):
         it, on a side chosen once and kept until the way is clear."""
         cfg = self.cfg
         here = view.pose[:2]
-        self._sliding = False
+        was_sliding, self._sliding = self._sliding, False
         if self._detour and math.dist(self._detour_disc[:2], here) < self._detour_disc[2]:
             # Pushed inside the disc (a brake, a hand): the planned arc would scrape along
             # it, and the brake would hold the robot there; slide off instead (below).
@@ -116,6 +130,8 @@ class FollowBehaviour(Behaviour):
                 self._detour.pop(0)
             if not self._detour or not cuts(here, spot, self._detour_disc):
                 self._detour = []
+        if not self._detour:
+            self._committed = False
         if self._detour:
             wx, wy = self._detour[0]
             return math.atan2(wy - here[1], wx - here[0])
@@ -125,7 +141,9 @@ class FollowBehaviour(Behaviour):
             return look
         disc = min(blocking, key=lambda c: math.dist(c[:2], here))
         away = math.atan2(here[1] - disc[1], here[0] - disc[0])
-        if math.dist(disc[:2], here) < disc[2]:
+        # Hysteresis: a slide starts at the disc's edge and ends a little outside it.
+        sliding_off = was_sliding and disc[:2] == self._slide_from
+        if math.dist(disc[:2], here) < disc[2] + (SLIDE_EXIT_MARGIN if sliding_off else 0.0):
             # Already too close to go round it by a plan: slide off along its edge (a little
             # outwards), on the side nearer where the pilot wants to look.
             sides = (away + SLIDE_ANGLE, away - SLIDE_ANGLE)
@@ -134,6 +152,7 @@ class FollowBehaviour(Behaviour):
         options = [arc_detour(here, spot, disc, side) for side in (1, -1)]
         self._detour = min(options, key=lambda d: path_length(here, [*d, spot]))
         self._detour_disc = disc
+        self._committed = was_sliding
         wx, wy = self._detour[0]
         return math.atan2(wy - here[1], wx - here[0])
 
@@ -168,6 +187,7 @@ class FollowBehaviour(Behaviour):
         theta: float,
         steer: float,
         look_rate: float,
+        cone: float | None = None,
     ) -> tuple[float, float]:
         """Turn to `steer`, close the distance error, and feed the pair's pace forward."""
         cfg = self.cfg
@@ -186,6 +206,6 @@ class FollowBehaviour(Behaviour):
             cfg.v_max,
         )
         if speed >= 0.0:
-            return min(speed, cap) * cone_gate(alpha, cfg.follow_cone), omega
+            return min(speed, cap) * cone_gate(alpha, cone or cfg.follow_cone), omega
         # Too close: back off, only while facing them.
         return max(speed, cfg.v_min) * cone_gate(alpha, cfg.drive_cone), omega
