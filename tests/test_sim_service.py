@@ -45,6 +45,18 @@ def test_tick_publishes_sensors_truth_and_pilot() -> None:
     assert "pilot/target" not in topics(live.tick())  # only on change
 
 
+def test_pilot_target_only_sends_the_target_but_no_commands() -> None:
+    live = LiveSim(LiveConfig(task="group", seed=1, pilot_commands=False))
+    names = topics(live.tick())
+    assert "pilot/target" in names and "pilot/cmd_vel" not in names
+    assert live.status()["pilot_commands"] is False
+    # Handing control back to the pilot is a control request away.
+    assert live.control({"op": "pilot", "commands": True})["pilot_commands"] is True
+    assert "pilot/cmd_vel" in topics(live.tick())
+    with pytest.raises(ValueError, match="boolean 'commands'"):
+        live.control({"op": "pilot", "commands": "yes"})
+
+
 def test_base_commands_drive_and_go_stale() -> None:
     clock = FakeClock()
     live = LiveSim(LiveConfig(task="group", seed=1, drive="base"), clock=clock)

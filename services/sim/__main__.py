@@ -30,6 +30,11 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="execute base/cmd_vel (default) or the in-process pilot's own command",
     )
     parser.add_argument("--no-pilot", action="store_true", help="do not run the expert pilot")
+    parser.add_argument(
+        "--pilot-target-only",
+        action="store_true",
+        help="the pilot picks the target (pilot/target), sends no pilot/cmd_vel: a policy drives",
+    )
     parser.add_argument("--sim-config", type=Path, help="SimConfig overrides, JSON or YAML")
 
 
@@ -37,7 +42,12 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     sim_config = load_file(SimConfig, ns.sim_config) if ns.sim_config else SimConfig()
     live = LiveSim(
         LiveConfig(
-            task=ns.task, seed=ns.seed, speed=ns.speed, drive=ns.drive, pilot=not ns.no_pilot
+            task=ns.task,
+            seed=ns.seed,
+            speed=ns.speed,
+            drive=ns.drive,
+            pilot=not ns.no_pilot,
+            pilot_commands=not ns.pilot_target_only,
         ),
         sim_config,
     )

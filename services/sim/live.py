@@ -30,6 +30,9 @@ class LiveConfig:
     drive: Drive = "base"
     #: Run the expert pilot in-process, publishing pilot/cmd_vel and pilot/target.
     pilot: bool = True
+    #: Publish the pilot's commands. Off, the pilot only picks the interaction target
+    #: (pilot/target) and a policy drives: safety lets fresh pilot commands win.
+    pilot_commands: bool = True
     #: A base command older than this (wall seconds) counts as none: the base stops.
     command_timeout: float = 0.5
 
@@ -108,7 +111,8 @@ class LiveSim:
             pilot = None
             if self.config.pilot:
                 pilot, selection = self._sim.pilot_act()
-                out.append(("pilot/cmd_vel", pilot))
+                if self.config.pilot_commands:
+                    out.append(("pilot/cmd_vel", pilot))
                 if selection is not None:
                     out.append(("pilot/target", selection))
             self._sim.advance(*self._base_command(pilot))
@@ -120,7 +124,8 @@ class LiveSim:
             return out
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
-        """`sim/control`: status | reset [task] [seed] | pause | resume | speed value."""
+        """`sim/control`: status | reset [task] [seed] | pause | resume | speed value |
+        pilot commands (true: the pilot drives; false: it only picks the target)."""
         op = request.get("op", "status")
         with self._lock:
             if op == "pause":
@@ -146,8 +151,15 @@ class LiveSim:
                 if not isinstance(value, int | float) or not value > 0:
                     raise ValueError(f"speed needs a positive 'value', got {value!r}")
                 self.config = LiveConfig(**{**self.config.__dict__, "speed": float(value)})
+            elif op == "pilot":
+                commands = request.get("commands")
+                if not isinstance(commands, bool):
+                    raise ValueError(f"pilot needs a boolean 'commands', got {commands!r}")
+                self.config = LiveConfig(**{**self.config.__dict__, "pilot_commands": commands})
             elif op != "status":
-                raise ValueError(f"unknown op {op!r}; known: status, reset, pause, resume, speed")
+                raise ValueError(
+                    f"unknown op {op!r}; known: status, reset, pause, resume, speed, pilot"
+                )
             return self.status()
 
     def status(self) -> dict[str, Any]:
@@ -159,6 +171,7 @@ class LiveSim:
             "paused": self.paused,
             "speed": self.config.speed,
             "drive": self.config.drive,
+            "pilot_commands": self.config.pilot and self.config.pilot_commands,
             "ticks": self.ticks,
             "stale_commands": self.stale_commands,
         }
