@@ -37,6 +37,12 @@ def add_collect_args(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="Wizard-of-Oz bad actions per minute (default: the pilot config's)",
     )
+    parser.add_argument(
+        "--perception",
+        choices=("ground_truth", "tracker", "naive"),
+        default="ground_truth",
+        help="what makes perception/tracks: truth, the Kalman tracker, or its naive baseline",
+    )
     parser.add_argument("--robot", default="robot", help="key prefix of the channels")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -59,9 +65,13 @@ def collect(
     config: SimConfig | None = None,
     robot: str = "robot",
     progress: bool = True,
+    perception: str = "ground_truth",
 ) -> RunSummary:
-    """Record `steps` ticks of `task` to `out`; returns the run's summary."""
-    from evaluation.lockstep import LockstepRunner
+    """Record `steps` ticks of `task` to `out`; returns the run's summary.
+
+    `perception` names the module that makes perception/tracks (lockstep.PERCEPTIONS).
+    """
+    from evaluation.lockstep import LockstepRunner, make_perception
     from schemas.mcap_io import McapWriter
     from services.sim.stepper import SimConfig
 
@@ -72,7 +82,7 @@ def collect(
         "seed": str(seed),
         "steps": str(steps),
         "driver": "pilot",
-        "perception": "ground_truth",
+        "perception": perception,
         "sim_config": json.dumps(to_dict(config), sort_keys=True),
     }
 
@@ -86,7 +96,9 @@ def collect(
         )
 
     with McapWriter(out, robot=robot, metadata=metadata) as writer:
-        runner = LockstepRunner(task, seed=seed, config=config, writer=writer)
+        runner = LockstepRunner(
+            task, seed=seed, config=config, perception=make_perception(perception), writer=writer
+        )
         summary = runner.run(steps, progress=report if progress else None)
         writer.add_metadata(
             "telesocial.collect.summary", {k: str(v) for k, v in summary.as_dict().items()}
@@ -105,7 +117,14 @@ def collect_main(ns: argparse.Namespace) -> int:
         print("telesocial collect: --steps must be > 0", file=sys.stderr)
         return 2
     summary = collect(
-        ns.task, steps, ns.seed, ns.out, config=config, robot=ns.robot, progress=not ns.quiet
+        ns.task,
+        steps,
+        ns.seed,
+        ns.out,
+        config=config,
+        robot=ns.robot,
+        progress=not ns.quiet,
+        perception=getattr(ns, "perception", "ground_truth"),
     )
     info = summary.as_dict()
     print(

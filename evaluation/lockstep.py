@@ -87,6 +87,24 @@ class GroundTruthTracks:
         return self._gt.update(inputs.state, inputs.target_id, inputs.stamp)
 
 
+#: Perception modules by name: what `telesocial collect --perception` offers.
+PERCEPTIONS: tuple[str, ...] = ("ground_truth", "tracker", "naive")
+
+
+def make_perception(name: str) -> Perception:
+    """A perception module by name: ground-truth tracks, the Kalman tracker, or its baseline."""
+    if name == "ground_truth":
+        return GroundTruthTracks()
+    # Imported here: the trackers pull in scipy, which ground-truth runs do not need.
+    from evaluation.tracking_perception import naive_perception, tracker_perception
+
+    if name == "tracker":
+        return tracker_perception()
+    if name == "naive":
+        return naive_perception()
+    raise ValueError(f"unknown perception {name!r}; known: {', '.join(PERCEPTIONS)}")
+
+
 class PassThroughSafety:
     """No limiter: the chosen command goes to the base as it is.
 

@@ -1,0 +1,289 @@
+"""The primary interaction target: which track is the person the pilot chose.
+
+The pilot's selection (`pilot/target`) comes once, when the choice changes: a
+point clicked in the robot frame (or a track id). It is kept as a point in the
+odom frame until a track there exists: the nearest confirmed track within
+`select_radius`, else the nearest tentative one (at the start of an episode no
+track is confirmed yet). The binding is by track id, so the target keeps its
+identity for as long as the tracker keeps the track, occlusions included.
+
+When no track is there (the person is hidden behind the one in front, as in a
+pair walking in line), or when the target's track is deleted (lost for longer
+than even the target is allowed), a *search* begins at that point:
+
+- the point moves with the person's *companion*, when there is one: the track
+  that hides the chosen point, or for a lost target the nearest track that
+  walked with it (similar velocity). People hidden behind someone mostly move
+  with them. Without a companion it moves on with the target's last velocity
+  for at most a second (people stop);
+- a track that was already there when the search began is not a candidate
+  (a lost target's search starts from where it was last seen; a passer-by who
+  comes near that place later is not the target);
+- a track born since the search began, and born within a radius of the point
+  that grows at `reacquire_speed` (how far the person could have walked) up
+  to `reacquire_radius_max` (`companion_radius_max` when the point moves with
+  a companion: then it is known better), is taken once it is confirmed and its detection
+  rate is at least `reacquire_min_rate` (a furniture leg confirmed by chance
+  must not steal the target before its low detection rate gives it away).
+  Where a track is *born* matters, not only where it is: a person coming out
+  from behind their companion starts a track right there, while a passer-by
+  who walks up to the pair was first seen somewhere else.
+
+A tentative track that was bound and dies unconfirmed was not a person: the
+search it ended goes on. After `lost_timeout` the search is given up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+#: Born this long before the target was last seen still counts as born after it:
+#: a track started on the target's own detections in its last frames is a candidate.
+_BORN_MARGIN = 0.3
+#: The lost target's last velocity carries it on for at most this long (s): people stop.
+_CARRY = 1.0
+#: A selection takes a track already there only this soon after it is made (s).
+_GRACE = 0.25
+#: How long after a selection the tracker still looks for who hides the chosen point (s).
+_COMPANION_WINDOW = 1.0
+
+
+class TrackView(NamedTuple):
+    """The tracker's tracks as the target keeper sees them (odom frame), row by row."""
+
+    ids: np.ndarray
+    xy: np.ndarray
+    v: np.ndarray
+    confirmed: np.ndarray
+    born: np.ndarray
+    rate: np.ndarray
+    #: Where each track was when last seen (the filter's estimate then): a track
+    #: coasting unseen drifts on its velocity, the person most likely did not.
+    seen_xy: np.ndarray
+
+
+@dataclass
+class _Search:
+    """Where to look for the target, since when, and who it may be walking with."""
+
+    x: float
+    y: float
+    vx: float
+    vy: float
+    since: float
+    #: Tracks born after this are new since the search began.
+    born_after: float
+    reacquire: bool
+    companion: int | None = None
+    #: The companion's position when the search began.
+    cx: float = 0.0
+    cy: float = 0.0
+    #: The id of the target's track that was lost (a re-acquisition).
+    lost_id: int | None = None
+    #: The last centre worked out from the companion, kept if the companion goes.
+    last: tuple[float, float] | None = None
+    #: Ids of the tracks born since the search began, looked at once, at birth...
+    looked_at: set[int] = field(default_factory=set)
+    #: ...and those of them born where the person could have been: the candidates.
+    born_near: set[int] = field(default_factory=set)
+
+
+class TargetKeeper:
+    """Binds the pilot's selection to a track id and keeps it, re-acquiring a lost target."""
+
+    def __init__(
+        self,
+        select_radius: float,
+        reacquire_speed: float,
+        reacquire_radius_max: float,
+        lost_timeout: float,
+        reacquire_min_rate: float,
+        companion_radius: float,
+        companion_speed_diff: float,
+        companion_radius_max: float,
+    ) -> None:
+        self.select_radius = select_radius
+        self.reacquire_speed = reacquire_speed
+        self.reacquire_radius_max = reacquire_radius_max
+        self.lost_timeout = lost_timeout
+        self.reacquire_min_rate = reacquire_min_rate
+        self.companion_radius = companion_radius
+        self.companion_speed_diff = companion_speed_diff
+        self.companion_radius_max = companion_radius_max
+        self.target_id: int | None = None
+        self._search: _Search | None = None
+        #: The search that bound the target, while that track is still tentative.
+        self._bound_from: _Search | None = None
+        self.reacquired = 0
+
+    def reset(self) -> None:
+        self.target_id = None
+        self._search = None
+        self._bound_from = None
+
+    @property
+    def searching(self) -> bool:
+        return self._search is not None
+
+    # -- events ------------------------------------------------------------
+
+    def select_point(
+        self, x: float, y: float, stamp: float, tracks: TrackView, occluder: int | None
+    ) -> None:
+        """The pilot chose the person at (x, y), odom frame; `occluder` hides that point."""
+        self.target_id = None
+        self._bound_from = None
+        # Tracks of the selection's own frame were there when the pilot chose: not new.
+        self._search = self._with_companion(
+            _Search(x, y, 0.0, 0.0, stamp, stamp, reacquire=False), tracks, occluder
+        )
+
+    def select_id(self, track_id: int) -> None:
+        self.target_id = track_id
+        self._search = None
+        self._bound_from = None
+
+    def clear(self) -> None:
+        self.reset()
+
+    def deleted(self, row: int, seen: float, tracks: TrackView) -> None:
+        """Track `row` of `tracks` is being deleted; if it is the target, search for it."""
+        if int(tracks.ids[row]) != self.target_id:
+            return
+        self.target_id = None
+        if not tracks.confirmed[row] and self._bound_from is not None:
+            self._search = self._bound_from
+        else:
+            x, y = tracks.seen_xy[row].tolist()
+            vx, vy = tracks.v[row].tolist()
+            search = _Search(x, y, vx, vy, seen, seen - _BORN_MARGIN, reacquire=True)
+            search.lost_id = int(tracks.ids[row])
+            self._search = self._with_companion(search, tracks, self._walker(row, tracks))
+        self._bound_from = None
+
+    def confirmed(self, track_ids: np.ndarray) -> None:
+        """These tracks were just confirmed: a tentative target is a person after all."""
+        if self._bound_from is not None and self.target_id in track_ids:
+            self._bound_from = None
+
+    def revived(self, track_id: int) -> None:
+        """The tracker continues a deleted track under its old id: if it was the target, it is."""
+        search = self._search
+        if search is not None and search.lost_id == track_id and self.target_id is None:
+            self.target_id = track_id
+            self._search = None
+            self.reacquired += 1
+
+    def merged(self, gone: int, kept: int) -> None:
+        """Track `gone` was merged into `kept`: the same person."""
+        if gone == self.target_id:
+            self.target_id = kept
+
+    # -- search ------------------------------------------------------------
+
+    def _walker(self, row: int, tracks: TrackView) -> int | None:
+        """The nearest confirmed track that walked with track `row` (similar velocity)."""
+        others = np.arange(len(tracks.ids)) != row
+        dist = np.hypot(*(tracks.xy - tracks.xy[row]).T)
+        dv = np.hypot(*(tracks.v - tracks.v[row]).T)
+        pool = (
+            others
+            & tracks.confirmed
+            & (dist <= self.companion_radius)
+            & (dv <= self.companion_speed_diff)
+        )
+        if not pool.any():
+            return None
+        return int(tracks.ids[np.flatnonzero(pool)[np.argmin(dist[pool])]])
+
+    def _with_companion(self, search: _Search, tracks: TrackView, companion: int | None) -> _Search:
+        if companion is not None:
+            rows = np.flatnonzero(tracks.ids == companion)
+            if len(rows):
+                search.companion = companion
+                search.cx, search.cy = tracks.xy[rows[0]].tolist()
+        return search
+
+    def companionless(self, stamp: float) -> tuple[float, float] | None:
+        """The point of a fresh selection search that has no companion yet, else None.
+
+        At the moment of the choice the person in front may not be tracked yet
+        (just missed by both sensors): the tracker keeps looking for who hides
+        the point for `_COMPANION_WINDOW` s and hands it in with `accompany`.
+        """
+        search = self._search
+        if (
+            search is None
+            or search.reacquire
+            or search.companion is not None
+            or stamp - search.since > _COMPANION_WINDOW
+        ):
+            return None
+        return search.x, search.y
+
+    def accompany(self, companion: int, tracks: TrackView) -> None:
+        if self._search is not None and self._search.companion is None:
+            self._with_companion(self._search, tracks, companion)
+
+    def resolve(self, stamp: float, tracks: TrackView) -> None:
+        """Bind a pending selection or a lost target to a track, if one is there now."""
+        search = self._search
+        if search is None or self.target_id is not None:
+            return
+        elapsed = max(stamp - search.since, 0.0)
+        if elapsed > self.lost_timeout:
+            self._search = None
+            return
+        if not len(tracks.ids):
+            return
+        cx, cy = self._centre(search, elapsed, tracks)
+        dist = np.hypot(tracks.xy[:, 0] - cx, tracks.xy[:, 1] - cy)
+        # Walking with a companion, the person is never far from the point carried along.
+        cap = self.reacquire_radius_max if search.companion is None else self.companion_radius_max
+        radius = min(self.select_radius + self.reacquire_speed * elapsed, cap)
+        newer = tracks.born > search.born_after
+        for row in np.flatnonzero(newer).tolist():
+            tid = int(tracks.ids[row])
+            if tid not in search.looked_at:
+                search.looked_at.add(tid)
+                if dist[row] <= radius and tid != search.companion:
+                    search.born_near.add(tid)
+        candidate = (
+            np.isin(tracks.ids, list(search.born_near))
+            & tracks.confirmed
+            & (tracks.rate >= self.reacquire_min_rate)
+        )
+        # Tracks already there count only as the pilot chooses: later, one that comes
+        # near the hidden person's likely place is a passer-by, not them.
+        existing = dist <= self.select_radius if elapsed <= _GRACE else False
+        near = existing | (candidate & (dist <= radius))
+        chosen = _nearest(dist, near, tracks.confirmed)
+        if chosen is not None:
+            self.target_id = int(tracks.ids[chosen])
+            self._search = None
+            self._bound_from = None if tracks.confirmed[chosen] else search
+            self.reacquired += search.reacquire
+
+    @staticmethod
+    def _centre(search: _Search, elapsed: float, tracks: TrackView) -> tuple[float, float]:
+        """Where the searched-for person is likely to be now."""
+        if search.companion is not None:
+            rows = np.flatnonzero(tracks.ids == search.companion)
+            if len(rows):
+                x, y = tracks.xy[rows[0]].tolist()
+                search.last = (search.x + x - search.cx, search.y + y - search.cy)
+            if search.last is not None:
+                return search.last
+        carry = min(elapsed, _CARRY)
+        return search.x + search.vx * carry, search.y + search.vy * carry
+
+
+def _nearest(dist: np.ndarray, near: np.ndarray, confirmed: np.ndarray) -> int | None:
+    """Index of the nearest confirmed track among `near`, else the nearest of them."""
+    for pool in (near & confirmed, near):
+        if pool.any():
+            return int(np.flatnonzero(pool)[np.argmin(dist[pool])])
+    return None
