@@ -1,0 +1,132 @@
+"""Policies by name: `create(name, **config)`, `load_artifact(path)`, `known_policies()`.
+
+Each policy module registers its class with `@register("name")`. The built-in
+modules are imported on first use of the registry, not when this module is
+imported, so that a process that only needs the names or the hard-coded
+controller does not pay for importing torch before it asks.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from services.policy.artifact import ArtifactError, read_artifact
+from services.policy.base import LearnedPolicy, Policy, check_policy_class
+from telesocial.config import ConfigError, from_dict
+
+P = TypeVar("P", bound=type[Policy])
+
+#: The modules that register the built-in policies, imported on first use.
+BUILTIN_MODULES: tuple[str, ...] = (
+    "services.policy.hardcoded",
+    "services.policy.dbsoc",
+    "services.policy.lstm",
+    "services.policy.conv",
+    "services.policy.gbr",
+)
+
+_REGISTRY: dict[str, type[Policy]] = {}
+_loaded = False
+
+__all__ = [
+    "ArtifactError",
+    "UnknownPolicyError",
+    "create",
+    "known_policies",
+    "load_artifact",
+    "policy_class",
+    "register",
+]
+
+
+class UnknownPolicyError(ValueError):
+    """A policy name nobody registered; the message lists the known ones."""
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        self.policy = name
+        self.known = known
+        super().__init__(f"unknown policy {name!r} (known: {', '.join(known)})")
+
+
+def register(name: str) -> Callable[[P], P]:
+    """Class decorator: register a Policy under `name` (checked now, not at first use)."""
+
+    def decorate(cls: P) -> P:
+        check_policy_class(cls)
+        existing = _REGISTRY.get(name)
+        if existing is not None and existing is not cls:
+            raise ValueError(f"policy {name!r} is already registered ({existing.__qualname__})")
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return decorate
+
+
+def _load_builtins() -> None:
+    global _loaded
+    if not _loaded:
+        for module in BUILTIN_MODULES:
+            importlib.import_module(module)
+        _loaded = True
+
+
+def known_policies() -> list[str]:
+    """Every registered policy name, sorted."""
+    _load_builtins()
+    return sorted(_REGISTRY)
+
+
+def policy_class(name: str) -> type[Policy]:
+    _load_builtins()
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise UnknownPolicyError(name, known_policies()) from None
+
+
+def create(name: str, **config: Any) -> Policy:
+    """A new policy of `name` with config fields overridden by `config` (nested dicts for
+    nested configs). Learned policies come untrained (random weights, seeded); ConfigError
+    names a bad key or value."""
+    cls = policy_class(name)
+    return cls(from_dict(cls.Config, config))
+
+
+def load_artifact(path: str | Path) -> Policy:
+    """The policy saved in artifact directory `path`, from those files alone.
+
+    ArtifactError for a missing directory or file, a content-hash mismatch (changed or
+    truncated files), a bad manifest, an unknown policy, or weights that do not fit the
+    manifest's config.
+    """
+    manifest, arrays = read_artifact(path)
+    name = manifest["policy"]
+    _load_builtins()
+    cls = _REGISTRY.get(name)
+    if cls is None:
+        raise ArtifactError(f"{path}: policy {name!r} is not known (known: {known_policies()})")
+    if not issubclass(cls, LearnedPolicy):
+        raise ArtifactError(f"{path}: policy {name!r} takes no artifact")
+    try:
+        config = from_dict(cls.Config, manifest["config"])
+    except ConfigError as exc:
+        raise ArtifactError(f"{path}: manifest config does not fit {name}: {exc}") from None
+    policy = cls(config)
+    normalisation = manifest.get("normalisation", {})
+    if not isinstance(normalisation, dict):
+        raise ArtifactError(f"{path}: manifest normalisation is not an object")
+    try:
+        policy.restore(arrays, normalisation)
+    except ArtifactError as exc:
+        raise ArtifactError(f"{path}: {exc}") from None
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        raise ArtifactError(f"{path}: weights do not fit the manifest: {exc}") from None
+    policy.artifact = manifest["content_hash"]
+    task = manifest.get("task", "")
+    policy.task = task if isinstance(task, str) else ""
+    policy.reset()
+    return policy

@@ -1,0 +1,353 @@
+"""Training loops shared by the neural policies, and their settings.
+
+Recurrent models (DBSoC, LSTM) train on contiguous sequences with truncated
+backpropagation through time and a burn-in, not on one 20-step window per sample:
+
+- Each epoch tiles every training episode with sequences of `history + seq_len`
+  steps. The first `history` steps of a sequence are burn-in (inputs only, no
+  loss): they give every step with a loss at least `history` steps of past, the
+  paper's 20. The loss is on the next `seq_len` steps, so one forward pass of
+  `history + seq_len` frames yields `seq_len` training samples, where the
+  windowed way spends 20 frames on each. The episode's first sequence starts at
+  its first step with the loss from there (a fresh LSTM at an episode start is
+  exactly what `reset()` gives at run time). The tiling's phase is drawn anew
+  every epoch, and every step of every episode gets its loss exactly once.
+- The state starts at zero in every sequence and gradients are cut there: that
+  is the truncation. At run time the state is carried from `reset()` on.
+
+`mode="windowed"` is the paper's way, kept for bench/train_throughput.py: one
+sample per step t >= history - 1, a window of the last `history` inputs from a
+zero state, the loss on its last output.
+
+Loss: MSE on (v, ω) in their own units (m/s, rad/s), averaged over both, the
+metric Table I reports. Adam. Early stopping on the validation episodes' MSE,
+computed by the policy's own offline evaluation (the serving semantics); the
+best epoch's weights are kept.
+
+    field           default  why
+    seed            0        initial weights, batch order, split
+    epochs          30       a cap: early stopping ends sooner
+    patience        5        epochs without a better validation MSE before stopping
+    lr              1e-3     Adam's default
+    batch_size      4        sequences per update: 4 × 40 = 160 loss steps, ~120 updates
+                             an epoch on the paper-size group data (with 8 × 60 the LSTMs
+                             sat on their first plateau until early stopping ended them)
+    seq_len         40       loss steps per sequence; with 20 steps of burn-in that is
+                             1.5 frames computed per sample (20 windowed)
+    window_batch    32       windows per update in windowed mode
+    frame_batch     128      frames per update for the memoryless CONV
+    grad_clip       1.0      gradient norm cap: LSTMs spike now and then early on
+    max_minutes     0        wall-time cap (0: none); the best epoch so far is kept
+    threads         1        torch threads: the machine is shared, and 2 threads ran
+                             slower than 1 here
+    test_fraction   0.2      the paper's 20 % of the data, as whole episodes
+    val_fraction    0.1      of the rest, for early stopping only
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from services.policy.base import Log
+from telesocial.config import ConfigError
+
+Mode = Literal["tbptt", "windowed"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0
+    epochs: int = 30
+    patience: int = 5
+    lr: float = 1e-3
+    batch_size: int = 4
+    seq_len: int = 40
+    window_batch: int = 32
+    frame_batch: int = 128
+    grad_clip: float = 1.0
+    max_minutes: float = 0.0
+    threads: int = 1
+    test_fraction: float = 0.2
+    val_fraction: float = 0.1
+    mode: Mode = "tbptt"
+
+    def __post_init__(self) -> None:
+        positive = ("epochs", "batch_size", "seq_len", "window_batch", "frame_batch", "threads")
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(name, f"must be an integer >= 1, got {value!r}")
+        if not isinstance(self.patience, int) or self.patience < 1:
+            raise ConfigError("patience", f"must be an integer >= 1, got {self.patience!r}")
+        if not self.lr > 0:
+            raise ConfigError("lr", f"must be > 0, got {self.lr!r}")
+        if not self.grad_clip > 0:
+            raise ConfigError("grad_clip", f"must be > 0, got {self.grad_clip!r}")
+        if not self.max_minutes >= 0:
+            raise ConfigError("max_minutes", f"must be >= 0, got {self.max_minutes!r}")
+        if not 0 < self.test_fraction < 1:
+            raise ConfigError("test_fraction", f"must be in (0, 1), got {self.test_fraction!r}")
+        if not 0 <= self.val_fraction < 1:
+            raise ConfigError("val_fraction", f"must be in [0, 1), got {self.val_fraction!r}")
+        if self.mode not in ("tbptt", "windowed"):
+            raise ConfigError("mode", f"must be 'tbptt' or 'windowed', got {self.mode!r}")
+
+
+def mse(pred: np.ndarray, target: np.ndarray) -> float:
+    """Mean over steps and both outputs of the squared error."""
+    if len(target) == 0:
+        return math.nan
+    return float(np.mean((np.asarray(pred, np.float64) - np.asarray(target, np.float64)) ** 2))
+
+
+def concat_with_pad(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """All episodes in one array with one zero row after them (the pad index), and
+    the offset of each episode."""
+    lengths = np.array([len(a) for a in arrays], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    pad = np.zeros((1, *arrays[0].shape[1:]), dtype=arrays[0].dtype)
+    return np.concatenate([*arrays, pad]), offsets
+
+
+def tbptt_sequences(
+    lengths: Sequence[int],
+    offsets: np.ndarray,
+    history: int,
+    seq_len: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(index, mask), each (S, history + seq_len): rows into the concatenated array
+    (the pad row past an episode's end) and where the loss is (module docstring)."""
+    width = history + seq_len
+    pad = int(offsets[-1] + lengths[-1]) if len(lengths) else 0
+    cols = np.arange(width)
+    index_rows: list[np.ndarray] = []
+    mask_rows: list[np.ndarray] = []
+    for n, off in zip(lengths, offsets, strict=True):
+        # First loss step of the first burnt-in sequence: in (history, history + seq_len].
+        first = history + seq_len - int(rng.integers(0, seq_len))
+        starts = [0, *range(first, n, seq_len)]
+        for k, s in enumerate(starts):
+            begin = 0 if k == 0 else s - history
+            pos = begin + cols
+            inside = pos < n
+            loss_from = 0 if k == 0 else s
+            loss_to = first if k == 0 else s + seq_len
+            mask = inside & (pos >= loss_from) & (pos < loss_to)
+            if not mask.any():
+                continue
+            index_rows.append(np.where(inside, off + pos, pad))
+            mask_rows.append(mask)
+    return np.stack(index_rows), np.stack(mask_rows)
+
+
+def windowed_sequences(
+    lengths: Sequence[int], offsets: np.ndarray, history: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(index, mask), each (S, history): one window per step t >= history - 1, the loss
+    on its last step only (the paper's way)."""
+    index_rows = []
+    for n, off in zip(lengths, offsets, strict=True):
+        ends = np.arange(history - 1, n)
+        index_rows.append(off + ends[:, None] - np.arange(history - 1, -1, -1)[None, :])
+    index = np.concatenate(index_rows)
+    mask = np.zeros(index.shape, dtype=bool)
+    mask[:, -1] = True
+    return index, mask
+
+
+@dataclass
+class _Stopper:
+    patience: int
+    best: float = math.inf
+    best_epoch: int = 0
+    bad: int = 0
+    state: dict[str, torch.Tensor] | None = None
+
+    def update(self, epoch: int, value: float, net: nn.Module) -> bool:
+        """Record one epoch's validation value; True when it is time to stop."""
+        if value < self.best:
+            self.best, self.best_epoch, self.bad = value, epoch, 0
+            self.state = copy.deepcopy(net.state_dict())
+        else:
+            self.bad += 1
+        return self.bad >= self.patience
+
+
+def _run_epochs(
+    net: nn.Module,
+    batches: Callable[[np.random.Generator], list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]],
+    forward: Callable[[torch.Tensor], torch.Tensor],
+    validate: Callable[[], float],
+    settings: TrainConfig,
+    log: Log,
+    label: str,
+) -> dict[str, Any]:
+    """The loop: Adam on masked MSE, validation per epoch, early stopping, time cap."""
+    rng = np.random.default_rng(settings.seed)
+    optimiser = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    stopper = _Stopper(settings.patience)
+    history: list[dict[str, float]] = []
+    started = time.perf_counter()
+    train_seconds = 0.0
+    samples = 0
+    stop_reason = "epochs"
+    epoch = 0
+    for epoch in range(1, settings.epochs + 1):
+        net.train()
+        t0 = time.perf_counter()
+        total, count = 0.0, 0
+        for x, y, mask in batches(rng):
+            out = forward(x)
+            err = ((out - y) ** 2).mean(-1)[mask]  # (n,) masked steps
+            loss = err.mean()
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), settings.grad_clip)
+            optimiser.step()
+            total += float(err.detach().sum())
+            count += int(err.numel())
+        train_seconds += time.perf_counter() - t0
+        samples += count
+        net.eval()
+        val = validate()
+        elapsed = time.perf_counter() - started
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": total / max(count, 1),
+                "val_mse": val,
+                "seconds": round(elapsed, 2),
+            }
+        )
+        stop = stopper.update(epoch, val, net)
+        log(
+            f"train {label}: epoch {epoch}/{settings.epochs} loss {total / max(count, 1):.5f} "
+            f"val {val:.5f} (best {stopper.best:.5f} @ {stopper.best_epoch}) "
+            f"{count / max(time.perf_counter() - t0, 1e-9):.0f} samples/s, {elapsed:.0f} s"
+        )
+        if stop:
+            stop_reason = f"early stop: no better validation MSE for {settings.patience} epochs"
+            break
+        if settings.max_minutes and elapsed >= settings.max_minutes * 60:
+            stop_reason = f"time cap of {settings.max_minutes} min"
+            break
+    if stopper.state is not None:
+        net.load_state_dict(stopper.state)
+    net.eval()
+    return {
+        "epochs": epoch,
+        "best_epoch": stopper.best_epoch,
+        "best_val_mse": stopper.best,
+        "stopped": stop_reason,
+        "seconds": round(time.perf_counter() - started, 2),
+        "train_seconds": round(train_seconds, 2),
+        "samples_per_second": round(samples / max(train_seconds, 1e-9), 1),
+        "history": history,
+    }
+
+
+def fit_sequences(
+    net: nn.Module,
+    forward: Callable[[torch.Tensor], torch.Tensor],
+    inputs: Sequence[np.ndarray],
+    targets: Sequence[np.ndarray],
+    to_tensor: Callable[[np.ndarray], torch.Tensor],
+    validate: Callable[[], float],
+    history_steps: int,
+    settings: TrainConfig,
+    log: Log,
+    label: str,
+) -> dict[str, Any]:
+    """Train a sequence model (B, T, ...) → (B, T, 2) on per-episode arrays.
+
+    `inputs[i]` is (T_i, ...) of episode i, `targets[i]` its (T_i, 2); `to_tensor`
+    turns a gathered numpy batch (B, T, ...) into the net's input.
+    """
+    data, offsets = concat_with_pad(inputs)
+    labels, _ = concat_with_pad([np.asarray(t, np.float32) for t in targets])
+    lengths = [len(a) for a in inputs]
+    if settings.mode == "windowed":
+        fixed = windowed_sequences(lengths, offsets, history_steps)
+        batch = settings.window_batch
+    else:
+        batch = settings.batch_size
+
+    def batches(rng: np.random.Generator) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        if settings.mode == "windowed":
+            index, mask = fixed
+        else:
+            index, mask = tbptt_sequences(lengths, offsets, history_steps, settings.seq_len, rng)
+        order = rng.permutation(len(index))
+        out = []
+        for b in range(0, len(order), batch):
+            sel = order[b : b + batch]
+            out.append(
+                (
+                    _Lazy(data, index[sel], to_tensor),
+                    torch.from_numpy(labels[index[sel]]),
+                    torch.from_numpy(mask[sel]),
+                )
+            )
+        return out
+
+    def run(x: torch.Tensor) -> torch.Tensor:
+        return forward(x.materialise() if isinstance(x, _Lazy) else x)
+
+    return _run_epochs(net, batches, run, validate, settings, log, label)  # type: ignore[arg-type]
+
+
+class _Lazy:
+    """A batch gathered only when the loop reaches it (an epoch's batches of images
+    would not all fit in memory at once)."""
+
+    def __init__(
+        self, data: np.ndarray, index: np.ndarray, to_tensor: Callable[[np.ndarray], torch.Tensor]
+    ) -> None:
+        self.data, self.index, self.to_tensor = data, index, to_tensor
+
+    def materialise(self) -> torch.Tensor:
+        return self.to_tensor(self.data[self.index])
+
+
+def fit_frames(
+    net: nn.Module,
+    inputs: Sequence[np.ndarray],
+    targets: Sequence[np.ndarray],
+    to_tensor: Callable[[np.ndarray], torch.Tensor],
+    validate: Callable[[], float],
+    settings: TrainConfig,
+    log: Log,
+    label: str,
+) -> dict[str, Any]:
+    """Train a memoryless model (N, ...) → (N, 2) on shuffled single frames."""
+    data = np.concatenate(inputs)
+    labels = np.concatenate([np.asarray(t, np.float32) for t in targets])
+
+    def batches(rng: np.random.Generator) -> list[tuple[object, torch.Tensor, torch.Tensor]]:
+        order = rng.permutation(len(data))
+        out: list[tuple[object, torch.Tensor, torch.Tensor]] = []
+        for b in range(0, len(order), settings.frame_batch):
+            sel = np.sort(order[b : b + settings.frame_batch])
+            out.append(
+                (
+                    _Lazy(data, sel, to_tensor),
+                    torch.from_numpy(labels[sel]),
+                    torch.ones(len(sel), dtype=torch.bool),
+                )
+            )
+        return out
+
+    def run(x: _Lazy) -> torch.Tensor:
+        return net(x.materialise())
+
+    return _run_epochs(net, batches, run, validate, settings, log, label)  # type: ignore[arg-type]
