@@ -20,6 +20,8 @@ COPY telesocial/ telesocial/
 COPY schemas/ schemas/
 COPY services/ services/
 COPY evaluation/ evaluation/
+# The trained policies the policy service starts with (models/README.md).
+COPY models/ models/
 RUN pip install --no-cache-dir --extra-index-url https://download.pytorch.org/whl/cpu . \
     && python -c "import torch, zenoh, telesocial, schemas, services, evaluation"
 

@@ -32,17 +32,43 @@ services:
     restart: unless-stopped
     networks: [telesocial]
 
-  # The simulated world with the expert pilot in the loop. It obeys base/cmd_vel,
-  # so the live path is pilot -> safety -> base/cmd_vel -> sim.
+  # The simulated world with the expert pilot in it. It obeys base/cmd_vel. The pilot
+  # picks the interaction target (pilot/target) but sends no commands, so the policy
+  # drives: sim -> perception -> policy -> safety -> base/cmd_vel -> sim. Hand the
+  # joystick back with a sim/control query {"op": "pilot", "commands": true}.
   sim:
     <<: *service
-    command: ["python", "-m", "services.sim", "--task", "group"]
+    command: ["python", "-m", "services.sim", "--task", "group", "--pilot-target-only"]
+
+  # People tracking: laser + RGB-D fusion with a Kalman filter per person, in the odom
+  # frame; follows the pilot's pilot/target choice. perception/tracks per sensor frame.
+  perception:
+    <<: *service
+    command: ["python", "-m", "services.perception"]
 
   # The safety limiter, the only path to the base: mux, limits, proximity, watchdog,
   # e-stop; base/cmd_vel at 20 Hz, never silent. `telesocial estop [--reset]`.
   safety:
     <<: *service
     command: ["python", "-m", "services.safety"]
+
+  # The active policy, hot-swappable mid-trial: acts on perception/tracks, publishes
+  # policy/cmd_vel (to safety) and policy/status; `telesocial policy list|use|shadow|
+  # promote|status`. It starts with DBSoC trained on the group task; every artifact in
+  # ./models (models/README.md) is one `telesocial policy use NAME@DIR` away.
+  policy:
+    <<: *service
+    command:
+      - python
+      - -m
+      - services.policy
+      - --policy
+      - dbsoc
+      - --artifact
+      - models/dbsoc-group
+      - --model-dir
+      - models
+    volumes: ["./models:/app/models"]
 
   # Records everything under the robot prefix to ./recordings (MCAP, rotated,
   # flushed every 0.5 s); control it with `telesocial record start|stop|split|status`.

@@ -125,6 +125,35 @@ def cmd_topics(_ns: argparse.Namespace) -> int:
 # -- parser --------------------------------------------------------------
 
 
+def _add_deferred(
+    sub: argparse._SubParsersAction,  # type: ignore[type-arg]
+    name: str,
+    help: str,
+    module: str,
+    add_args: str,
+    main: str,
+) -> None:
+    """A subcommand whose module (and its flags) is imported only when it runs.
+
+    For commands that pull in torch: importing it costs seconds, and `telesocial top`
+    must not pay that. Everything after the name, `--help` included, goes to the
+    module's own parser.
+    """
+
+    def run(ns: argparse.Namespace) -> int:
+        import importlib
+
+        target = importlib.import_module(module)
+        parser = argparse.ArgumentParser(prog=f"telesocial {name}", description=help)
+        getattr(target, add_args)(parser)
+        inner = parser.parse_args(ns.rest)
+        inner.log_level = ns.log_level
+        return int(getattr(target, main)(inner))
+
+    parser = sub.add_parser(name, help=help, add_help=False)
+    parser.set_defaults(func=run, deferred=True)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from evaluation.collect import add_collect_args, collect_main
     from telesocial.launcher import add_up_args, up_main
@@ -164,6 +193,35 @@ def build_parser() -> argparse.ArgumentParser:
     add_collect_args(collect)
     collect.set_defaults(func=collect_main)
 
+    from evaluation.plot_outputs import add_plot_outputs_args, plot_outputs_main
+    from evaluation.table1 import add_table1_args, table1_main
+    from evaluation.tracking_eval import add_eval_tracking_args, eval_tracking_main
+
+    evaltrack = sub.add_parser(
+        "eval-tracking", help="CLEAR-MOT, IDF1 and target accuracy of a recording's tracks"
+    )
+    add_eval_tracking_args(evaltrack)
+    evaltrack.set_defaults(func=eval_tracking_main)
+
+    _add_deferred(
+        sub,
+        "train",
+        "train a policy on MCAP demonstrations into a self-describing artifact",
+        "services.policy.train",
+        "add_train_args",
+        "train_main",
+    )
+
+    table1 = sub.add_parser("table1", help="the DBSoC paper's Table I from the repo's data")
+    add_table1_args(table1)
+    table1.set_defaults(func=table1_main)
+
+    plot = sub.add_parser(
+        "plot-outputs", help="the DBSoC paper's Fig. 5: predicted vs demonstrated"
+    )
+    add_plot_outputs_args(plot)
+    plot.set_defaults(func=plot_outputs_main)
+
     topics = sub.add_parser("topics", help="print the topic table")
     topics.set_defaults(func=cmd_topics)
 
@@ -189,6 +247,10 @@ def build_parser() -> argparse.ArgumentParser:
     from services.recorder.cli import add_record_parser
 
     add_record_parser(sub)  # `record start|stop|split|status` and `recover IN OUT`
+
+    from services.policy.control_cli import add_policy_parser
+
+    add_policy_parser(sub)  # `policy list|use|shadow|promote|status` (services/policy/CONTROL.md)
 
     def cmd_render(ns: argparse.Namespace) -> int:
         # Imported here: OpenCV would slow every other subcommand's start.
@@ -217,7 +279,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    ns = parser.parse_args(argv)
+    ns, rest = parser.parse_known_args(argv)
+    if getattr(ns, "deferred", False):
+        ns.rest = rest
+    elif rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     setup_logging(ns.log_level or ("WARNING" if ns.command in ("top", "echo") else None))
     try:
         return int(ns.func(ns) or 0)

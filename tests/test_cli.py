@@ -43,6 +43,28 @@ def test_topics_lists_the_table() -> None:
     assert "policy/control" in out
 
 
+def test_light_commands_do_not_import_torch_and_train_has_its_own_flags() -> None:
+    # `top` and friends start in well under a second; torch alone costs seconds.
+    probe = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from telesocial.cli import build_parser; build_parser(); "
+            "print('torch' in sys.modules)",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
+    assert probe.stdout.strip() == "False", probe.stderr
+    helped = telesocial("train", "--help")
+    assert helped.returncode == 0 and "--policy" in helped.stdout and "--data" in helped.stdout
+    bad = telesocial("train", "--policy", "nope", "--task", "group", "--data", "x", "--out", "y")
+    assert bad.returncode != 0 and "known: " in bad.stderr
+    assert telesocial("topics", "--bogus").returncode == 2
+
+
 def test_schemas_exports_one_json_schema_per_type(tmp_path: Path) -> None:
     result = telesocial("schemas", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr

@@ -383,3 +383,17 @@ def test_compose_directory_is_the_files(tmp_path: Path) -> None:
     path = tmp_path / "compose.yaml"
     path.write_text("services: {}\n")
     assert load_compose(path).directory == tmp_path.resolve()
+
+
+def test_the_policy_service_starts_with_a_shipped_artifact_that_loads() -> None:
+    """`telesocial up` runs DBSoC: its artifact is in the repo and loads from the files."""
+    from services.policy.registry import load_artifact
+
+    spec = next(s for s in repo_compose().services.values() if s.name == "policy")
+    cmd = spec.command
+    name, artifact = cmd[cmd.index("--policy") + 1], cmd[cmd.index("--artifact") + 1]
+    policy = load_artifact(REPO / artifact)
+    assert policy.name == name == "dbsoc" and policy.task == "group"
+    # The pilot only picks the target, or its fresh commands would beat the policy.
+    sim = next(s for s in repo_compose().services.values() if s.name == "sim")
+    assert "--pilot-target-only" in sim.command

@@ -1,0 +1,156 @@
+"""The real policy service as a subprocess on a loopback router: swaps under a 10 Hz
+stream without a missed tick, and bad requests that get a clear error and change nothing."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.policy_swap import (
+    run_live,
+    start_service,
+    stop_service,
+    synthetic_tracks,
+    write_untrained_artifact,
+)
+from telesocial.node import Node
+from telesocial.zenoh_config import ZenohArgs
+
+SWAPS = 20
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("models")
+    for name in ("dbsoc", "lstm"):
+        write_untrained_artifact(name, root / f"{name}-group")
+    return root
+
+
+def test_swaps_at_10_hz_miss_no_tick_and_leave_no_gap(router: str, model_dir: Path) -> None:
+    result = run_live(router, model_dir, SWAPS, rate=10.0, robot="swaptest")
+    summary = result.summary()
+    print(f"\n{SWAPS} swaps: {summary}")
+    assert not result.errors, result.errors
+    assert summary["swaps"] == SWAPS
+    assert summary["missed_ticks"] == 0
+    assert summary["gaps_over_1.5_periods"] == 0, summary["max_gap_ms"]
+    # Kept-warm swaps wait at most for the next tick (100 ms) plus transport.
+    assert summary["latency_kept_warm"]["max_ms"] < 400
+
+
+def test_bad_requests_get_clear_errors_and_change_nothing(
+    router: str, model_dir: Path, tmp_path: Path
+) -> None:
+    corrupt = tmp_path / "corrupt"
+    shutil.copytree(model_dir / "dbsoc-group", corrupt)
+    weights = corrupt / "weights.npz"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    proc = start_service(router, "errbot", model_dir)
+    args = ZenohArgs(mode="client", connect=[router], robot="errbot")
+    try:
+        with Node("tester", args, handle_signals=False, announce=False) as node:
+            deadline = time.monotonic() + 30
+            while not [r for r in node.query("policy/control", {"op": "status"}) if r.ok]:
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.2)
+            commands = node.subscribe("policy/cmd_vel", capacity=256)
+            for i in range(5):
+                node.publish("perception/tracks", synthetic_tracks(i, 10.0 + i))
+                time.sleep(0.05)
+
+            def ask(request: dict) -> dict:
+                replies = node.query("policy/control", request, timeout=20.0)
+                assert len(replies) == 1
+                return {"ok": replies[0].ok, **replies[0].data}
+
+            cases = {
+                "content hash mismatch": {"op": "use", "policy": f"dbsoc@{corrupt}"},
+                "no artifact": {"op": "use", "policy": "dbsoc@nowhere"},
+                "mismatched": {"op": "use", "policy": "dbsoc@lstm-group"},
+                "unknown policy": {"op": "use", "policy": "nosuch"},
+                "takes no artifact": {"op": "use", "policy": "hardcoded@x"},
+                "unknown op": {"op": "dance"},
+                "needs 'policy'": {"op": "use"},
+                "unknown request field": {"op": "status", "polcy": "dbsoc"},
+                "non-empty string": {"op": "shadow", "policy": 3},
+                "no shadow": {"op": "promote"},
+            }
+            for expected, request in cases.items():
+                reply = ask(request)
+                assert not reply["ok"] and expected in reply["error"], (request, reply)
+            status = ask({"op": "status"})
+            assert status["active"] == "hardcoded" and status["swaps"] == 0
+            listing = ask({"op": "list"})
+            assert {a["policy"] for a in listing["artifacts"]} == {"dbsoc", "lstm"}
+            assert {p["name"] for p in listing["policies"]} >= {"hardcoded", "dbsoc", "lstm"}
+            # Commands never stopped, all from hardcoded.
+            node.publish("perception/tracks", synthetic_tracks(9, 20.0))
+            time.sleep(0.3)
+            got = commands.inbox.drain()
+            assert got
+            # A good request still works afterwards: by hash prefix, then shadow + promote.
+            dbsoc_hash = next(a for a in listing["artifacts"] if a["policy"] == "dbsoc")
+            reply = ask(
+                {"op": "shadow", "policy": f"dbsoc@{dbsoc_hash['content_hash'][:8]}", "wait": False}
+            )
+            assert reply["ok"] and reply["pending"]
+            for i in range(20):
+                node.publish("perception/tracks", synthetic_tracks(20 + i, 30.0 + i))
+                time.sleep(0.05)
+            status = ask({"op": "status"})
+            assert status["shadow"] == "dbsoc", status
+            reply = ask({"op": "promote", "wait": False})
+            assert reply["ok"] and reply["pending"], reply
+            for i in range(3):
+                node.publish("perception/tracks", synthetic_tracks(40 + i, 50.0 + i))
+                time.sleep(0.05)
+            status = ask({"op": "status"})
+            assert status["active"] == "dbsoc" and status["swaps"] == 1, status
+            assert status["shadow"] == ""
+            stats = [r.data for r in node.query("node/policy/stats") if r.ok]
+            assert stats and stats[0]["counters"]["control_errors"] == len(cases)
+    finally:
+        stop_service(proc)
+
+
+def test_cli_requests_and_config_flags() -> None:
+    import argparse
+
+    from services.policy.__main__ import PolicyServiceConfig, add_args, config_from_args
+    from services.policy.control_cli import add_policy_args, request_of
+    from telesocial.config import ConfigError
+
+    parser = argparse.ArgumentParser()
+    add_policy_args(parser)
+    assert request_of(parser.parse_args(["use", "dbsoc@models/x"])) == {
+        "op": "use",
+        "policy": "dbsoc@models/x",
+        "wait": True,
+    }
+    assert request_of(parser.parse_args(["shadow", "--stop"])) == {"op": "shadow", "policy": None}
+    assert request_of(parser.parse_args(["promote"])) == {"op": "promote"}
+    with pytest.raises(ValueError, match="needs NAME"):
+        request_of(parser.parse_args(["use"]))
+    service = argparse.ArgumentParser()
+    add_args(service)
+    config = config_from_args(service.parse_args(["--policy", "dbsoc", "--model-dir", "m"]))
+    assert (config.policy, config.artifact, config.model_dir) == ("dbsoc", "", "m")
+    assert PolicyServiceConfig().policy == "hardcoded"
+    with pytest.raises(ConfigError, match="policy"):
+        PolicyServiceConfig(policy="dbsoc@x")
+
+
+def test_start_falls_back_to_hardcoded_without_an_artifact(tmp_path: Path) -> None:
+    from services.policy.__main__ import PolicyServiceConfig, initial_policy
+
+    policy, error = initial_policy(PolicyServiceConfig(policy="dbsoc", model_dir=str(tmp_path)))
+    assert policy.name == "hardcoded" and "no dbsoc artifact" in error
+    write_untrained_artifact("dbsoc", tmp_path / "d")
+    policy, error = initial_policy(PolicyServiceConfig(policy="dbsoc", model_dir=str(tmp_path)))
+    assert policy.name == "dbsoc" and policy.artifact and not error
