@@ -26,6 +26,7 @@ prints max |Δv|, |Δω| of the final command for several K.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -151,11 +152,24 @@ class LiveResult:
     latencies: list[tuple[str, bool, float]] = field(default_factory=list)  # (to, cold, s)
     commands: list[tuple[float, float, str]] = field(default_factory=list)  # (recv, stamp, pol)
     sent: list[float] = field(default_factory=list)  # tracks stamps
+    #: When each tracks stamp was published (monotonic): the input's own jitter.
+    sent_at: dict[float, float] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
 
     def gaps(self) -> np.ndarray:
         times = np.array([c[0] for c in self.commands])
         return np.diff(times) if len(times) > 1 else np.zeros(0)
+
+    def delays(self) -> np.ndarray:
+        """Per command: tracks published -> command received (s)."""
+        return np.array([c[0] - self.sent_at[c[1]] for c in self.commands if c[1] in self.sent_at])
+
+    def policy_gaps(self) -> np.ndarray:
+        """How much each command gap exceeds the gap between the tracks it answers: the part
+        of a gap the service added. On a loaded machine the publisher's own timer slips
+        too, and a gap it caused says nothing about the service."""
+        rows = [(c[0], self.sent_at[c[1]]) for c in self.commands if c[1] in self.sent_at]
+        return np.array([(r2 - r1) - (s2 - s1) for (r1, s1), (r2, s2) in itertools.pairwise(rows)])
 
     def missed(self, grace: float = 0.5) -> int:
         got = {c[1] for c in self.commands}
@@ -183,6 +197,9 @@ class LiveResult:
             "tracks_sent": len(self.sent),
             "max_gap_ms": float(gaps.max() * 1000) if len(gaps) else 0.0,
             "gaps_over_1.5_periods": int((gaps > 1.5 * self.period).sum()),
+            # A gap of more than 1.5 periods that the input did not have: the service's own.
+            "service_gaps_over_1.5_periods": int((self.policy_gaps() > 0.5 * self.period).sum()),
+            "delay": pct(self.delays() * 1000),
             "missed_ticks": self.missed(),
             "errors": self.errors,
         }
@@ -221,6 +238,7 @@ def run_live(
                 stamp = round(1000.0 + i * period, 6)
                 with lock:
                     result.sent.append(stamp)
+                    result.sent_at[stamp] = time.monotonic()
                 node.publish("perception/tracks", synthetic_tracks(i, stamp))
 
             # Wait for the service to answer before the clock starts.
@@ -234,6 +252,7 @@ def run_live(
             with lock:
                 result.commands.clear()  # measure from steady state
                 result.sent.clear()
+                result.sent_at.clear()
             seen: set[str] = set()
             for k in range(swaps):
                 target = cycle[k % len(cycle)]

@@ -37,7 +37,9 @@ def test_swaps_at_10_hz_miss_no_tick_and_leave_no_gap(router: str, model_dir: Pa
     assert not result.errors, result.errors
     assert summary["swaps"] == SWAPS
     assert summary["missed_ticks"] == 0
-    assert summary["gaps_over_1.5_periods"] == 0, summary["max_gap_ms"]
+    # Gaps the input itself had (the publisher's timer slips on a loaded machine) are not
+    # the service's; a gap the service added over 0.5 period would be.
+    assert summary["service_gaps_over_1.5_periods"] == 0, summary
     # Kept-warm swaps wait at most for the next tick (100 ms) plus transport.
     assert summary["latency_kept_warm"]["max_ms"] < 400
 
