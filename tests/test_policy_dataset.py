@@ -165,3 +165,12 @@ def test_training_records_the_split_it_used(follow_mcap: Path) -> None:
     }
     for part, n in steps.items():
         assert result.metrics[part]["steps"] == n
+
+
+def test_training_needs_a_validation_episode(tmp_path: Path) -> None:
+    from services.policy.train import train_policy
+
+    path = tmp_path / "two.mcap"
+    _synthetic(path, pilot_offset=0.0, pilot_gap=None)  # two episodes: one test, one train
+    with pytest.raises(ValueError, match="validation"):
+        train_policy("gbr", "group", [path], None, log=lambda _line: None)

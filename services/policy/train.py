@@ -112,6 +112,11 @@ def train_policy(
         val_fraction=settings.val_fraction,
         seed=settings.seed,
     )
+    if not split.val:
+        raise ValueError(
+            f"{len(dataset.episodes)} episodes leave none for validation (early stopping): "
+            "need at least 3, or a larger val_fraction"
+        )
     train, val, test = (dataset.select(keys) for keys in (split.train, split.val, split.test))
     log(
         f"train {name}/{task}: {dataset.steps} steps in {len(dataset.episodes)} episodes; "

@@ -216,7 +216,8 @@ def _run_epochs(
             optimiser.step()
             total += float(err.detach().sum())
             count += int(err.numel())
-        train_seconds += time.perf_counter() - t0
+        epoch_seconds = time.perf_counter() - t0
+        train_seconds += epoch_seconds
         samples += count
         net.eval()
         val = validate()
@@ -233,7 +234,7 @@ def _run_epochs(
         log(
             f"train {label}: epoch {epoch}/{settings.epochs} loss {total / max(count, 1):.5f} "
             f"val {val:.5f} (best {stopper.best:.5f} @ {stopper.best_epoch}) "
-            f"{count / max(time.perf_counter() - t0, 1e-9):.0f} samples/s, {elapsed:.0f} s"
+            f"{count / max(epoch_seconds, 1e-9):.0f} samples/s, {elapsed:.0f} s"
         )
         if stop:
             stop_reason = f"early stop: no better validation MSE for {settings.patience} epochs"
