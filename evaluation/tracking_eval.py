@@ -47,14 +47,13 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from schemas.messages import Detections, Odometry, SimTruth, TargetSelection, Tracks
-from services.perception.common import PeopleTracker, pose_of
-from services.sim.sensors import SensorConfig, scene_of
-from services.sim.state import Person, RobotState, WorldState
+
+if TYPE_CHECKING:  # numpy, the simulator and the trackers load when scoring, not with the CLI
+    from services.perception.common import PeopleTracker
+    from services.sim.sensors import SensorConfig
 
 #: A track and a person further apart than this (m) cannot match.
 GATE = 1.0
@@ -87,7 +86,7 @@ class Tick:
 @dataclass
 class Recording:
     ticks: list[Tick]
-    sensors: SensorConfig = field(default_factory=SensorConfig)
+    sensors: SensorConfig = field(default_factory=lambda: _sensor_config())
     person_radius: float = 0.25
     metadata: dict[str, str] = field(default_factory=dict)
 
@@ -132,11 +131,20 @@ def load_recording(path: str | Path) -> Recording:
     )
 
 
+def _sensor_config() -> SensorConfig:
+    from services.sim.sensors import SensorConfig
+
+    return SensorConfig()
+
+
 def visible_people(
     truth: SimTruth, sensors: SensorConfig, person_radius: float = 0.25
 ) -> dict[int, tuple[float, float, float, float]]:
     """The people a sensor can see at this step, by id: robot-frame x, y and ground
     velocity vx, vy rotated into the robot frame (the Track convention)."""
+    from services.sim.sensors import scene_of
+    from services.sim.state import Person, RobotState, WorldState
+
     state = WorldState(
         t=truth.header.stamp,
         robot=RobotState(x=truth.robot.x, y=truth.robot.y, theta=truth.robot.theta),
@@ -185,8 +193,9 @@ def score(
 ) -> Score:
     """CLEAR-MOT and target accuracy of `tracks` (one per truth, None: no output) vs the truth."""
     import motmetrics as mm
+    import numpy as np
 
-    sensors = sensors or SensorConfig()
+    sensors = sensors or _sensor_config()
     acc = mm.MOTAccumulator(auto_id=False)
     # (frame, true target's unique id, marked track's unique id or None) per scored step.
     targets: list[tuple[int, int, int | None]] = []
@@ -308,6 +317,8 @@ def replay(ticks: Iterable[Tick], tracker: PeopleTracker) -> list[Tracks | None]
     Reset at every new episode (the runner resets perception at each episode
     start); one output per tick, None where the tick had no sensor frame.
     """
+    from services.perception.common import pose_of
+
     out: list[Tracks | None] = []
     episode: int | None = None
     for tick in ticks:

@@ -30,9 +30,14 @@ TICKS = 60
 
 
 @pytest.fixture
-def service(router: str):
+def service(router: str, tmp_path: Path):
+    # A frame waits for all its inputs here however loaded the test machine is: the
+    # comparison with lockstep is exact, a frame gone without its camera scan is not.
+    config = tmp_path / "perception.json"
+    config.write_text('{"frame_wait": 2.0}')
+    argv = ["--connect", router, "--robot", ROBOT, "--perception-config", str(config)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.perception", "--connect", router, "--robot", ROBOT],
+        [sys.executable, "-m", "services.perception", *argv],
         cwd=ROOT,
         env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1"),
         stdout=subprocess.PIPE,

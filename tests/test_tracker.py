@@ -374,3 +374,51 @@ def test_a_person_back_after_an_absence_gets_their_id_back_if_recent(
     assert (first == last) is same_id
     # While away the track is gone, not shown coasting.
     assert not out[round((3.0 + 1.5) / DT)].tracks
+
+
+def test_small_scenes_take_the_plain_python_path_with_the_same_result(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """`_scan_small` and the kalman loops are a speed-up only: the tracks must not change."""
+    import services.perception.kalman as kalman
+    import services.perception.tracker as tracker_module
+
+    def crowd(t: float) -> list[tuple[float, float]]:
+        return [
+            (2.0 + math.cos(0.5 * t + k), 0.8 * k - 1.5 + 0.5 * math.sin(0.7 * t + 2 * k))
+            for k in range(5)
+        ]
+
+    outputs = []
+    for small in (True, False):
+        monkeypatch.setattr(tracker_module, "_SMALL_SCAN", 10**6 if small else 0)
+        monkeypatch.setattr(tracker_module, "_SMALL", 10**6 if small else 0)
+        monkeypatch.setattr(kalman, "SMALL", 10**6 if small else 0)
+        monkeypatch.setattr(kalman, "SMALL_UPDATE", 10**6 if small else 0)
+        outputs.append(run(Tracker(), 80, crowd, seed=9, selection=_select_at(3.0, -1.5)))
+    for a, b in zip(*outputs, strict=True):
+        assert [t.id for t in a.tracks] == [t.id for t in b.tracks]
+        assert a.target_id == b.target_id
+        for ta, tb in zip(a.tracks, b.tracks, strict=True):
+            assert (ta.x, ta.y, ta.vx, ta.vy) == pytest.approx((tb.x, tb.y, tb.vx, tb.vy), abs=1e-9)
+    assert sum(len(o.tracks) for o in outputs[0]) > 300
+
+
+def test_a_deleted_track_gives_its_id_back_once() -> None:
+    """Two people showing up where one was lost: one of them gets the id, never both."""
+    tracker = Tracker()
+
+    def people(t: float) -> list[tuple[float, float]]:
+        if t < 3.0:
+            return [(3.0, 1.0)]
+        if t < 5.5:
+            return []
+        return [(3.0, 1.0)] + ([(3.0, 2.0)] if t >= 6.0 else [])
+
+    out = run(tracker, 90, people)
+    first = out[25].tracks[0].id
+    for tracks in out:
+        ids = [x.id for x in tracks.tracks]
+        assert len(ids) == len(set(ids)), ids
+    assert sorted(x.id for x in out[-1].tracks)[0] == first
+    assert len(out[-1].tracks) == 2

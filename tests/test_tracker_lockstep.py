@@ -27,7 +27,12 @@ def test_one_episode_is_tracked_well_and_better_than_naive(
 ) -> None:
     path = tmp_path / f"{task}.mcap"
     collect(task, EPISODE, seed, path, progress=False, perception="tracker")  # type: ignore[arg-type]
-    ours, naive = evaluate(load_recording(path), ["recorded", "naive"])
+    recording = load_recording(path)
+    for tick in recording.ticks:
+        assert tick.tracks is not None
+        ids = [t.id for t in tick.tracks.tracks]
+        assert len(ids) == len(set(ids)), (tick.stamp, ids)  # one id, one person
+    ours, naive = evaluate(recording, ["recorded", "naive"])
     m, b = ours.metrics, naive.metrics
     print(f"\n{task} seed {seed}: tracker {m}\n  naive {b}")
     assert m["frames"] == EPISODE

@@ -17,17 +17,21 @@ than even the target is allowed), a *search* begins at that point:
   with them. Without a companion it moves on with the target's last velocity
   for at most a second (people stop);
 - a track that was already there when the search began is not a candidate
-  (a lost target's search starts from where it was last seen; a passer-by who
-  comes near that place later is not the target);
-- a track born since the search began, and born within a radius of the point
-  that grows at `reacquire_speed` (how far the person could have walked) up
-  to `reacquire_radius_max` (`companion_radius_max` when the point moves with
-  a companion: then it is known better), is taken once it is confirmed and its detection
-  rate is at least `reacquire_min_rate` (a furniture leg confirmed by chance
-  must not steal the target before its low detection rate gives it away).
-  Where a track is *born* matters, not only where it is: a person coming out
-  from behind their companion starts a track right there, while a passer-by
-  who walks up to the pair was first seen somewhere else.
+  as it is (a lost target's search starts from where it was last seen; a
+  passer-by who comes near that place later is not the target);
+- a track that *appears* after the search began (is born, or is seen again
+  after going unseen for `relink_min_gap` since about when the search began)
+  within a radius of the point that
+  grows at `reacquire_speed` (how far the person could have walked) up to
+  `reacquire_radius_max` (`companion_radius_max` when the point moves with a
+  companion: then it is known better), is taken once it is confirmed and its
+  detection rate is at least `reacquire_min_rate` (a furniture leg confirmed
+  by chance must not steal the target before its low detection rate gives it
+  away). Where a track appears matters, not only where it is: a person coming
+  out from behind their companion is seen right there, while a passer-by who
+  walks up to the pair was first seen somewhere else. For a lost target, the
+  tracks born since shortly before it was last seen count as appeared too
+  (one may have started on its own last detections).
 
 A tentative track that was bound and dies unconfirmed was not a person: the
 search it ended goes on. After `lost_timeout` the search is given up.
@@ -63,6 +67,10 @@ class TrackView(NamedTuple):
     #: Where each track was when last seen (the filter's estimate then): a track
     #: coasting unseen drifts on its velocity, the person most likely did not.
     seen_xy: np.ndarray
+    #: Seen this frame for the first time, or again after going unseen a while...
+    appeared: np.ndarray
+    #: ...and when it had last been seen before that (-inf: it was born now).
+    seen_before: np.ndarray
 
 
 @dataclass
@@ -85,10 +93,11 @@ class _Search:
     lost_id: int | None = None
     #: The last centre worked out from the companion, kept if the companion goes.
     last: tuple[float, float] | None = None
-    #: Ids of the tracks born since the search began, looked at once, at birth...
-    looked_at: set[int] = field(default_factory=set)
-    #: ...and those of them born where the person could have been: the candidates.
-    born_near: set[int] = field(default_factory=set)
+    #: The tracks that appeared, since the search began, where the person could
+    #: have been: the candidates.
+    appeared_near: set[int] = field(default_factory=set)
+    #: Whether the search has looked once (at the tracks born since `born_after`).
+    started: bool = False
 
 
 class TargetKeeper:
@@ -178,7 +187,7 @@ class TargetKeeper:
             self.reacquired += 1
 
     def merged(self, gone: int, kept: int) -> None:
-        """Track `gone` was merged into `kept`: the same person."""
+        """Track `gone` goes on as `kept` (merged, or given an older id): the same person."""
         if gone == self.target_id:
             self.target_id = kept
 
@@ -244,15 +253,23 @@ class TargetKeeper:
         # Walking with a companion, the person is never far from the point carried along.
         cap = self.reacquire_radius_max if search.companion is None else self.companion_radius_max
         radius = min(self.select_radius + self.reacquire_speed * elapsed, cap)
-        newer = tracks.born > search.born_after
-        for row in np.flatnonzero(newer).tolist():
+        # Where a track appears matters, not only where it is: a person coming out from
+        # behind their companion (or back into view) is seen again right there, while a
+        # passer-by who walks up to the pair was first seen somewhere else.
+        appeared = tracks.appeared if stamp > search.since else np.zeros(len(dist), bool)
+        if not search.started:
+            search.started = True
+            if search.reacquire:  # born since the target was last seen: on its detections?
+                appeared = appeared | (tracks.born > search.born_after)
+        # A track seen again counts only if it had gone unseen by the time the search
+        # began (it may be the hidden person); one seen meanwhile is someone else.
+        hidden_since = tracks.seen_before <= search.since + _COMPANION_WINDOW
+        for row in np.flatnonzero(appeared & hidden_since & (dist <= radius)).tolist():
             tid = int(tracks.ids[row])
-            if tid not in search.looked_at:
-                search.looked_at.add(tid)
-                if dist[row] <= radius and tid != search.companion:
-                    search.born_near.add(tid)
+            if tid != search.companion:
+                search.appeared_near.add(tid)
         candidate = (
-            np.isin(tracks.ids, list(search.born_near))
+            np.isin(tracks.ids, list(search.appeared_near))
             & tracks.confirmed
             & (tracks.rate >= self.reacquire_min_rate)
         )

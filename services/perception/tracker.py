@@ -68,7 +68,9 @@ HIT, GOOD, EXPECTED, LOOKS_LASER, LOOKS_RGBD = range(8, 13)
 SEEN_X, SEEN_Y = 13, 14
 # Near the camera's view (within the gate of it): the tracks an RGB-D detection can go to.
 NEAR_RGBD = 15
-_COLUMNS = 16
+# How long the track had gone unseen when it was last hit (inf: it was born then).
+PREV_GAP = 16
+_COLUMNS = 17
 _LOOKS = {"laser": LOOKS_LASER, "rgbd": LOOKS_RGBD}
 
 #: What a tentative track pays on top of its cost for any detection (see step 2).
@@ -171,6 +173,8 @@ class Tracker:
             t[:, BORN],
             t[:, RATE],
             t[:, SEEN_X : SEEN_Y + 1],
+            (t[:, HIT] > 0) & (t[:, PREV_GAP] >= self.config.relink_min_gap),
+            t[:, LAST_HIT] - t[:, PREV_GAP],
         )
 
     def _target_row(self) -> np.ndarray:
@@ -521,6 +525,7 @@ class Tracker:
             row[GOOD_HITS] += row[GOOD]
             if row[HIT]:
                 row[MISSES] = 0.0
+                row[PREV_GAP] = math.inf if row[FRAMES] == 1 else stamp - row[LAST_HIT]
                 row[LAST_HIT] = stamp
                 row[SEEN_X], row[SEEN_Y] = x[i][0], x[i][1]
             else:
@@ -606,6 +611,7 @@ class Tracker:
         cy[len(t) :] += graves[:, 4] * carry[len(t) :]
         radius = np.minimum(cfg.select_radius + cfg.reacquire_speed * gap, cfg.relink_radius_max)
         pool_all = np.concatenate([lost, np.ones(len(graves), dtype=bool)])
+        revived: list[int] = []
         for j in new_rows.tolist():
             dist = np.hypot(cx - x[j, 0], cy - x[j, 1])
             pool = pool_all & (dist <= radius)
@@ -618,12 +624,14 @@ class Tracker:
                 grave = graves[i - len(t)]
                 new_id, old_id = int(t[j, ID]), int(grave[0])
                 t[j, ID], t[j, BORN] = grave[0], grave[6]
+                revived.append(i - len(t))
                 self.target.merged(new_id, old_id)
                 self.target.revived(old_id)
                 self._count("revived")
                 continue
             self.bank.x[i] = self.bank.x[j]
             self.bank.P[i] = self.bank.P[j]
+            t[i, PREV_GAP] = stamp - t[i, LAST_HIT]  # seen again after a gap: it appeared
             t[i, LAST_HIT] = t[j, LAST_HIT]
             t[i, SEEN_X : SEEN_Y + 1] = t[j, SEEN_X : SEEN_Y + 1]
             t[i, MISSES] = 0.0
@@ -632,6 +640,11 @@ class Tracker:
             absorbed.append(j)
             self.target.merged(int(t[j, ID]), int(t[i, ID]))
             self._count("relinked")
+        if revived:
+            # A grave gives its id back once: it is a live track's again.
+            keep = np.ones(len(graves), dtype=bool)
+            keep[revived] = False
+            self._graveyard = graves[keep]
         return absorbed
 
     def _bury(self, rows: np.ndarray, stamp: float) -> None:
