@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -28,6 +29,26 @@ def _client_node(ns: argparse.Namespace, tool: str) -> Node:
     except ValueError as exc:
         raise SystemExit(f"telesocial {tool}: {exc}") from None
     return Node(f"{tool}-{os.getpid()}", args, announce=False, open_timeout=ns.open_timeout)
+
+
+def control_query(
+    ns: argparse.Namespace, tool: str, queryable: str, request: dict[str, object], nobody: str
+) -> int:
+    """Send one control request, print every reply as JSON; 1 if nobody answered (`nobody`
+    says who was expected) or a reply is an error, else 0."""
+    if getattr(ns, "log_level", None) is None:
+        logging.getLogger().setLevel(logging.WARNING)
+    with _client_node(ns, tool) as node:
+        replies = node.query(queryable, request, timeout=ns.timeout)
+    if not replies:
+        print(f"telesocial {tool}: {nobody} answered on {queryable}", file=sys.stderr)
+        return 1
+    code = 0
+    for reply in replies:
+        print(json.dumps(reply.data, indent=2))
+        if not reply.ok or "error" in reply.data:
+            code = 1
+    return code
 
 
 def _add_client_args(parser: argparse.ArgumentParser) -> None:

@@ -4,8 +4,6 @@ promote | status`: policy/control queries from the command line (CONTROL.md)."""
 from __future__ import annotations
 
 import argparse
-import json
-import logging
 import sys
 from typing import Any
 
@@ -51,23 +49,11 @@ def request_of(ns: argparse.Namespace) -> dict[str, Any]:
 
 def policy_main(ns: argparse.Namespace) -> int:
     """Send the query, print the reply; 1 if nobody answered or the service refused."""
-    from telesocial.cli import _client_node
+    from telesocial.cli import control_query
 
     try:
         request = request_of(ns)
     except ValueError as exc:
         print(f"telesocial policy: {exc}", file=sys.stderr)
         return 2
-    if getattr(ns, "log_level", None) is None:
-        logging.getLogger().setLevel(logging.WARNING)
-    with _client_node(ns, "policy") as node:
-        replies = node.query("policy/control", request, timeout=ns.timeout)
-    if not replies:
-        print("telesocial policy: no policy service answered on policy/control", file=sys.stderr)
-        return 1
-    code = 0
-    for reply in replies:
-        print(json.dumps(reply.data, indent=2))
-        if not reply.ok or "error" in reply.data:
-            code = 1
-    return code
+    return control_query(ns, "policy", "policy/control", request, "no policy service")

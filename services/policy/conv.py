@@ -24,6 +24,7 @@ from schemas.messages import Tracks
 from services.policy.base import LearnedPolicy, Log, clip_command, clip_commands
 from services.policy.dbsoc import (
     IMAGE_SCALE,
+    check_conv_stack,
     check_image_normalisation,
     check_widths,
     images_to_tensor,
@@ -33,7 +34,6 @@ from services.policy.painting import PaintConfig, Painter
 from services.policy.recurrent import build_seeded, export_module, restore_module
 from services.policy.registry import register
 from services.policy.training import TrainConfig, fit_frames, mse
-from telesocial.config import ConfigError
 
 
 @dataclass(frozen=True)
@@ -44,14 +44,7 @@ class ConvConfig:
     dense: tuple[int, ...] = (200, 100)
 
     def __post_init__(self) -> None:
-        if not 1 <= self.filters <= 256:
-            raise ConfigError("filters", f"must be in [1, 256], got {self.filters!r}")
-        if not 1 <= self.conv_layers or self.image.size >> self.conv_layers < 1:
-            raise ConfigError(
-                "conv_layers",
-                f"must be >= 1 and leave >= 1 px of a {self.image.size} px image,"
-                f" got {self.conv_layers!r}",
-            )
+        check_conv_stack(self.image, self.filters, self.conv_layers)
         check_widths("dense", self.dense)
 
 

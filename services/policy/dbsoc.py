@@ -40,6 +40,18 @@ def check_widths(name: str, widths: tuple[int, ...]) -> None:
         raise ConfigError(name, f"must be a non-empty list of positive integers, got {widths!r}")
 
 
+def check_conv_stack(image: PaintConfig, filters: int, conv_layers: int) -> None:
+    """The conv stack DBSoC and CONV share: filters per layer, and layers that each halve
+    the image (max-pool 2) and still leave at least one pixel."""
+    if not 1 <= filters <= 256:
+        raise ConfigError("filters", f"must be in [1, 256], got {filters!r}")
+    if not 1 <= conv_layers or image.size >> conv_layers < 1:
+        raise ConfigError(
+            "conv_layers",
+            f"must be >= 1 and leave >= 1 px of a {image.size} px image, got {conv_layers!r}",
+        )
+
+
 @dataclass(frozen=True)
 class DBSoCConfig:
     image: PaintConfig = field(default_factory=PaintConfig)
@@ -49,14 +61,7 @@ class DBSoCConfig:
     history: int = 20
 
     def __post_init__(self) -> None:
-        if not 1 <= self.filters <= 256:
-            raise ConfigError("filters", f"must be in [1, 256], got {self.filters!r}")
-        if not 1 <= self.conv_layers or self.image.size >> self.conv_layers < 1:
-            raise ConfigError(
-                "conv_layers",
-                f"must be >= 1 and leave >= 1 px of a {self.image.size} px image,"
-                f" got {self.conv_layers!r}",
-            )
+        check_conv_stack(self.image, self.filters, self.conv_layers)
         check_widths("lstm", self.lstm)
         if not 1 <= self.history <= 1000:
             raise ConfigError("history", f"must be in [1, 1000], got {self.history!r}")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import sys
 
 OPS = ("start", "stop", "split", "status")
@@ -30,25 +29,13 @@ def add_record_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
 
 def cmd_record(ns: argparse.Namespace) -> int:
     """Ask recorder/control; print the reply; 1 if no recorder answered or it refused."""
-    from telesocial.cli import _client_node
+    from telesocial.cli import control_query
 
     if ns.name is not None and ns.op != "start":
         print(f"telesocial record {ns.op}: takes no name", file=sys.stderr)
         return 2
-    if ns.log_level is None:
-        logging.getLogger().setLevel(logging.WARNING)
     request = {"op": ns.op, **({"name": ns.name} if ns.name else {})}
-    with _client_node(ns, "record") as node:
-        replies = node.query("recorder/control", request, timeout=ns.timeout)
-    if not replies:
-        print("telesocial record: no recorder answered on recorder/control", file=sys.stderr)
-        return 1
-    code = 0
-    for reply in replies:
-        print(json.dumps(reply.data, indent=2))
-        if not reply.ok or "error" in reply.data:
-            code = 1
-    return code
+    return control_query(ns, "record", "recorder/control", request, "no recorder")
 
 
 def cmd_recover(ns: argparse.Namespace) -> int:
