@@ -66,14 +66,17 @@ def collect(
     robot: str = "robot",
     progress: bool = True,
     perception: str = "ground_truth",
+    command: str = "",
 ) -> RunSummary:
     """Record `steps` ticks of `task` to `out`; returns the run's summary.
 
-    `perception` names the module that makes perception/tracks (lockstep.PERCEPTIONS).
+    `perception` names the module that makes perception/tracks (lockstep.PERCEPTIONS);
+    `command` is the command line to record as the file's origin (with the source revision).
     """
     from evaluation.lockstep import LockstepRunner, make_perception
     from schemas.mcap_io import McapWriter
     from services.sim.stepper import SimConfig
+    from telesocial.provenance import source_revision
 
     config = config or SimConfig()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -84,6 +87,8 @@ def collect(
         "driver": "pilot",
         "perception": perception,
         "sim_config": json.dumps(to_dict(config), sort_keys=True),
+        "command": command,
+        "source_revision": source_revision(),
     }
 
     def report(summary: RunSummary) -> None:
@@ -125,6 +130,7 @@ def collect_main(ns: argparse.Namespace) -> int:
         robot=ns.robot,
         progress=not ns.quiet,
         perception=getattr(ns, "perception", "ground_truth"),
+        command=getattr(ns, "command_line", ""),
     )
     info = summary.as_dict()
     print(

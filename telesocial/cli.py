@@ -19,6 +19,7 @@ from schemas.topics import QUERYABLES, TOPICS, relative
 from telesocial.logs import setup_logging
 from telesocial.monitor import TopModel, render_top
 from telesocial.node import Node, RawSample
+from telesocial.provenance import command_line
 from telesocial.zenoh_config import add_zenoh_args, zenoh_args
 
 
@@ -169,6 +170,7 @@ def _add_deferred(
         getattr(target, add_args)(parser)
         inner = parser.parse_args(ns.rest)
         inner.log_level = ns.log_level
+        inner.command_line = ns.command_line
         return int(getattr(target, main)(inner))
 
     parser = sub.add_parser(name, help=help, add_help=False)
@@ -301,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     ns, rest = parser.parse_known_args(argv)
+    # What `collect` and `train` record as the command that made their output.
+    ns.command_line = command_line(argv)
     if getattr(ns, "deferred", False):
         ns.rest = rest
     elif rest:

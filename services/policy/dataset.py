@@ -72,6 +72,9 @@ class DatasetFile:
     #: From the file's "telesocial" metadata ("" when it has none, e.g. a live recording).
     task: str = ""
     perception: str = ""
+    #: The command line that recorded the file and the source revision it ran ("" if unknown).
+    command: str = ""
+    source_revision: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -82,6 +85,8 @@ class DatasetFile:
             "dropped": self.dropped,
             "task": self.task,
             "perception": self.perception,
+            "command": self.command,
+            "source_revision": self.source_revision,
         }
 
 
@@ -229,6 +234,8 @@ def load_file(
         dropped=len(tracks) - kept,
         task=(meta := file_metadata(path)).get("task", ""),
         perception=meta.get("perception", ""),
+        command=meta.get("command", ""),
+        source_revision=meta.get("source_revision", ""),
     )
     return episodes, info
 

@@ -91,12 +91,17 @@ def train_policy(
     settings: TrainConfig | None = None,
     config: dict[str, Any] | None = None,
     log: Log = stderr_log,
+    command: str = "",
 ) -> TrainResult:
-    """Fit policy `name` on `data` (paths, or a loaded Dataset) and write `out` if given."""
+    """Fit policy `name` on `data` (paths, or a loaded Dataset) and write `out` if given.
+
+    `command` is the command line recorded in the manifest as the artifact's origin.
+    """
     import torch
 
     from services.policy.artifact import write_artifact
     from services.policy.registry import create
+    from telesocial.provenance import source_revision
 
     settings = settings or TrainConfig()
     torch.set_num_threads(settings.threads)
@@ -146,6 +151,8 @@ def train_policy(
             "threads": settings.threads,
         },
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "command": command,
+        "source_revision": source_revision(),
         "versions": _versions(),
     }
     out_path = Path(out) if out is not None else None
@@ -239,6 +246,7 @@ def train_main(ns: argparse.Namespace) -> int:
             settings=settings,
             config=config,
             log=(lambda _line: None) if ns.quiet else stderr_log,
+            command=getattr(ns, "command_line", ""),
         )
     except (UnknownPolicyError, ConfigError, ValueError, OSError) as exc:
         print(f"telesocial train: {exc}", file=sys.stderr)
