@@ -36,6 +36,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,8 +79,14 @@ def synthetic_tracks(i: int, stamp: float | None = None) -> Tracks:
     )
 
 
-def write_untrained_artifact(name: str, out: Path, task: str = "group") -> str:
-    """An artifact of an untrained (seeded) `name` policy; its content hash."""
+def write_untrained_artifact(
+    name: str,
+    out: Path,
+    task: str = "group",
+    edit: Callable[[dict[str, np.ndarray]], None] | None = None,
+) -> str:
+    """An artifact of an untrained (seeded) `name` policy; its content hash. `edit` may
+    change the weights in place before they are written (tests make broken policies)."""
     from services.policy.artifact import write_artifact
     from services.policy.base import LearnedPolicy
     from services.policy.registry import create
@@ -87,6 +94,8 @@ def write_untrained_artifact(name: str, out: Path, task: str = "group") -> str:
     policy = create(name)
     assert isinstance(policy, LearnedPolicy)
     arrays, normalisation = policy.export()
+    if edit is not None:
+        edit(arrays)
     manifest = {
         "policy": name,
         "task": task,

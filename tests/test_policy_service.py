@@ -3,10 +3,12 @@ stream without a missed tick, and bad requests that get a clear error and change
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench.policy_swap import (
@@ -16,6 +18,7 @@ from bench.policy_swap import (
     synthetic_tracks,
     write_untrained_artifact,
 )
+from schemas.messages import Header, Tracks, Twist
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
 
@@ -156,3 +159,65 @@ def test_start_falls_back_to_hardcoded_without_an_artifact(tmp_path: Path) -> No
     write_untrained_artifact("dbsoc", tmp_path / "d")
     policy, error = initial_policy(PolicyServiceConfig(policy="dbsoc", model_dir=str(tmp_path)))
     assert policy.name == "dbsoc" and policy.artifact and not error
+
+
+def _overflow_on_people(arrays: dict[str, np.ndarray]) -> None:
+    """First conv weights near float32's maximum: an empty image gives the biases (finite,
+    so the swap validates), a painted person overflows to ±inf and the next conv's mixed
+    signs make NaN — a policy that starts failing when someone walks in."""
+    arrays["encoder.convs.0.weight"][...] = 3e38
+
+
+def test_a_policy_that_starts_failing_falls_back_within_the_tick(
+    router: str, tmp_path: Path
+) -> None:
+    broken = tmp_path / "dbsoc-broken"
+    write_untrained_artifact("dbsoc", broken, edit=_overflow_on_people)
+    proc = start_service(router, "fallbot", tmp_path)
+    args = ZenohArgs(mode="client", connect=[router], robot="fallbot")
+    try:
+        with Node("tester", args, handle_signals=False, announce=False) as node:
+            deadline = time.monotonic() + 30
+            while not [r for r in node.query("policy/control", {"op": "status"}) if r.ok]:
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.2)
+            commands: list[Twist] = []
+            events: list[str] = []
+            node.subscribe("policy/cmd_vel", commands.append, capacity=256)
+            node.subscribe("trial/event", lambda e: events.append(e.kind), capacity=64)
+            stamp = iter(100.0 + 0.1 * i for i in range(1000))
+
+            def tick(people: bool) -> Twist:
+                """One tracks message; the command that answers it."""
+                s = next(stamp)
+                msg = synthetic_tracks(0, s) if people else Tracks(header=Header(stamp=s))
+                node.publish("perception/tracks", msg)
+                end = time.monotonic() + 10
+                while time.monotonic() < end:
+                    got = [c for c in list(commands) if c.header.stamp == s]
+                    if got:
+                        return got[0]
+                    time.sleep(0.005)
+                raise AssertionError(f"no command for tracks stamped {s}")
+
+            for _ in range(25):  # history for the warm-up: an empty room
+                tick(people=False)
+            request = {"op": "use", "policy": f"dbsoc@{broken}", "wait": False}
+            reply = node.query("policy/control", request, 30)
+            assert reply and reply[0].ok and reply[0].data["pending"], reply
+            # The swap lands at a tick boundary once loaded and validated on the empty room.
+            for _ in range(200):
+                if tick(people=False).policy == "dbsoc":
+                    break
+            assert [tick(people=False).policy for _ in range(5)] == ["dbsoc"] * 5
+            first = tick(people=True)  # NaN from dbsoc: this very tick is hardcoded's
+            assert first.policy == "hardcoded"
+            assert math.isfinite(first.v) and math.isfinite(first.omega)
+            assert [tick(people=True).policy for _ in range(5)] == ["hardcoded"] * 5
+            time.sleep(0.3)
+            assert "swap" in events and events.count("fallback") == 1, events
+            status = node.query("policy/control", {"op": "status"})[0].data
+            assert status["active"] == "hardcoded" and status["fallbacks"] == 1, status
+            assert status["errors"] >= 1
+    finally:
+        stop_service(proc)
