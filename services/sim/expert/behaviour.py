@@ -11,7 +11,8 @@ import math
 
 from services.sim.expert.config import PilotConfig
 from services.sim.expert.geometry import Circle, OSpace, estimate_ospace
-from services.sim.expert.navigator import Intent, Navigator, View
+from services.sim.expert.heading import Keepout
+from services.sim.expert.navigator import CLUTTER_RADIUS, Intent, Navigator, View
 from services.sim.state import Person, WorldState
 
 #: Moves (m, |dx| + |dy|) and turns (rad) smaller than this are sway, not a new o-space.
@@ -84,10 +85,19 @@ def ospace_disc(space: OSpace, members: list[Person], clearance: float) -> Circl
     return (space.cx, space.cy, max(reach, space.radius) + clearance)
 
 
-def other_circles(state: WorldState, view: View, skip: set[int], cfg: PilotConfig) -> list[Circle]:
-    """Discs a path must go round: furniture, and the groups and standing people besides
-    `skip`."""
-    circles: list[Circle] = list(view.clutter_circles)
+#: Least gap kept between the robot's body and something it passes when already close.
+HARD_GAP = 0.05
+
+
+def other_keepouts(
+    state: WorldState, view: View, skip: set[int], cfg: PilotConfig
+) -> list[Keepout]:
+    """What a path keeps out of, besides the people of `skip`: furniture legs, other
+    conversations (never crossed) and people standing alone. The soft radius is the
+    clearance the planner keeps; the hard one the least a robot already closer accepts
+    (body to body plus HARD_GAP; a conversation's o-space is never entered)."""
+    body = state.robot.radius + HARD_GAP
+    out = [Keepout(x, y, r, body + CLUTTER_RADIUS) for x, y, r in view.clutter_circles]
     grouped: set[int] = set(skip)
     for group in state.groups:
         if grouped.intersection(group.members):
@@ -95,10 +105,16 @@ def other_circles(state: WorldState, view: View, skip: set[int], cfg: PilotConfi
         members = [p for p in state.people if p.id in group.members]
         space = observed_ospace(members, cfg)
         if space is not None and len(members) > 1:
-            circles.append(ospace_disc(space, members, cfg.ospace_clearance))
+            x, y, r = ospace_disc(space, members, cfg.ospace_clearance)
+            out.append(Keepout(x, y, r, r))
             grouped.update(group.members)
     standing = set(view.standing_ids)
     for p in state.people:
         if p.id not in grouped and p.id in standing:
-            circles.append((p.x, p.y, cfg.path_clearance))
-    return circles
+            out.append(Keepout(p.x, p.y, cfg.path_clearance, body + p.radius))
+    return out
+
+
+def other_circles(state: WorldState, view: View, skip: set[int], cfg: PilotConfig) -> list[Circle]:
+    """Discs a path must go round: `other_keepouts` at their soft radius."""
+    return [(k.x, k.y, k.soft) for k in other_keepouts(state, view, skip, cfg)]

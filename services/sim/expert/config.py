@@ -137,8 +137,9 @@ class PilotConfig:
     #: The follower goes round furniture and standing people once this close to them
     #: (farther out the pair's path may yet lead elsewhere).
     detour_horizon: float = 2.0
-    #: A detour that turns the robot more than this from the pair waits (the pair would
-    #: leave the picture) until they are farther than `detour_patience`.
+    #: Going round that turns the robot more than this from the pair (who would leave the
+    #: picture) is put off: it backs away, facing them, until going round takes a smaller
+    #: turn, or they are farther than `detour_patience`.
     detour_look_limit: float = math.radians(20.0)
     detour_patience: float = 3.0
     #: The front camera's field of view, which the follower keeps the pair in (RGB-D, 58°).

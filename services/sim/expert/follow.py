@@ -4,32 +4,17 @@ from __future__ import annotations
 
 import math
 
-from services.sim.expert.behaviour import Behaviour, group_members, other_circles
+from services.sim.expert.behaviour import Behaviour, group_members, other_keepouts
 from services.sim.expert.control import Pose, clip, cone_gate, social_speed_cap
-from services.sim.expert.geometry import (
-    Circle,
-    OSpace,
-    arc_detour,
-    cuts,
-    path_length,
-    ring_radius_at,
-)
+from services.sim.expert.geometry import OSpace, ring_radius_at
+from services.sim.expert.heading import Keepout, clear_heading
 from services.sim.expert.navigator import Intent, Navigator, View
 from services.sim.state import Person, WorldState, wrap_angle
 
-#: Off the radial by this much, a robot touching a disc slides round it and away.
-SLIDE_ANGLE = math.radians(70.0)
-#: Once the pair is this share of the half-FOV off the heading, looking at them comes first.
-FOV_GUARD = 0.7
 #: The line of sight's turn rate is figured as if the pair were at least this far away.
 LOOK_MIN_RANGE = 0.8
-#: A slide off a disc this far off the pair goes ahead even when they are leaving the view.
-SLIDE_LOOK_LIMIT = math.radians(60.0)
-#: A slide ends this far outside the disc, not on its edge: a detour planned from the
-#: very edge heads back in at the first turn, and slide and detour take turns for seconds.
-SLIDE_EXIT_MARGIN = 0.1
-#: The heading error up to which a committed detour drives (it turns first beyond it).
-COMMITTED_CONE = math.radians(25.0)
+#: The clear heading is judged over a path this long at least (the pair may be close).
+MIN_HORIZON = 0.8
 
 
 class FollowBehaviour(Behaviour):
@@ -39,13 +24,8 @@ class FollowBehaviour(Behaviour):
         self.velocity = (0.0, 0.0)
         self.centre: tuple[float, float] | None = None
         self.desired = self.cfg.follow_distance
-        self._detour: list[tuple[float, float]] = []
-        self._detour_disc: Circle = (0.0, 0.0, 0.0)
-        #: Sliding off a disc it is too close to (which must not wait for the pair).
-        self._sliding = False
-        self._slide_from = (0.0, 0.0)
-        #: The detour planned as a slide ended: taken as planned, even off the pair.
-        self._committed = False
+        #: The side (+1 left, -1 right, 0 none) it last went round something on.
+        self._side = 0
 
     def ospace(self) -> OSpace | None:
         if self.centre is None:
@@ -84,77 +64,39 @@ class FollowBehaviour(Behaviour):
         )
         goal: Pose = (cx - self.desired * ux, cy - self.desired * uy, math.atan2(uy, ux))
         look, look_rate = self._look_at(state, view, pair, ux, uy)
-        circles = other_circles(state, view, {p.id for p in pair}, cfg)
+        keepouts = other_keepouts(state, view, {p.id for p in pair}, cfg)
         # What matters is the line of sight to the pair, not to the spot short of them.
-        steer = self._detour_heading(view, circles, (cx, cy), look)
-        if self._committed:
-            # Just slid off a disc: go round it as planned. Turning back to the pair first
-            # heads into the disc again, and slide, back-off and turn take turns for seconds.
-            pass  # steer stays the detour's
-        elif abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
-            # Going round would lose sight of them: hold and watch (the brake keeps the robot
-            # off the obstacle) until they are far enough that it must go round.
-            steer = look
-        elif self._sliding and abs(wrap_angle(steer - look)) >= SLIDE_LOOK_LIMIT:
-            # Pinned against it on the pair's side: back off it while turning to them.
-            v, omega = self._pursue(view, pair, rho, ux, uy, theta, look, look_rate)
-            bx, by = self._slide_from
-            ahead = math.cos(theta) * (bx - view.pose[0]) + math.sin(theta) * (by - view.pose[1])
-            return Intent(goal=goal, command=(cfg.v_min if ahead > 0.0 else min(v, 0.0), omega))
-        elif abs(wrap_angle(look - theta)) > FOV_GUARD * cfg.camera_fov / 2 and not self._sliding:
-            # They are about to leave the picture: keeping them in it comes first, so the
-            # detour may only lead the heading a little off them (the brake and the slide
-            # keep the robot off what it goes round).
-            limit = FOV_GUARD * cfg.camera_fov / 2
-            steer = look + clip(wrap_angle(steer - look), -limit, limit)
-        # A committed detour starts at the disc's edge: turn onto it before driving, or the
-        # turn's arc cuts back into the disc.
-        cone = COMMITTED_CONE if self._committed else cfg.follow_cone
-        command = self._pursue(view, pair, rho, ux, uy, theta, steer, look_rate, cone)
+        steer = self._clear_steer(view, keepouts, look, rho)
+        command = self._pursue(view, pair, rho, ux, uy, theta, steer, look_rate)
+        if abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
+            # Going round from this close would lose sight of them: back away, facing them,
+            # until going round takes a smaller turn off them (or they are far enough
+            # that it must go round anyway).
+            _, omega = self._pursue(view, pair, rho, ux, uy, theta, look, look_rate)
+            command = (cfg.v_min * cone_gate(wrap_angle(look - theta), cfg.drive_cone), omega)
         return Intent(goal=goal, command=command)
 
-    def _detour_heading(
-        self, view: View, circles: list[Circle], spot: tuple[float, float], look: float
-    ) -> float:
-        """`look`, unless furniture or someone standing is in the way to `spot`: then round
-        it, on a side chosen once and kept until the way is clear."""
-        cfg = self.cfg
+    def _clear_steer(self, view: View, keepouts: list[Keepout], look: float, rho: float) -> float:
+        """`look`, or the heading nearest it that keeps clear of furniture and of people
+        standing (heading.py); straight away from the nearest keep-out when boxed in.
+        Where keeping the soft clearance would turn the pair out of sight, it passes
+        closer (at the hard clearance) if that keeps them in sight."""
         here = view.pose[:2]
-        was_sliding, self._sliding = self._sliding, False
-        if self._detour and math.dist(self._detour_disc[:2], here) < self._detour_disc[2]:
-            # Pushed inside the disc (a brake, a hand): the planned arc would scrape along
-            # it, and the brake would hold the robot there; slide off instead (below).
-            self._detour = []
-        if self._detour:
-            while self._detour and math.dist(self._detour[0], here) < cfg.waypoint_radius:
-                self._detour.pop(0)
-            if not self._detour or not cuts(here, spot, self._detour_disc):
-                self._detour = []
-        if not self._detour:
-            self._committed = False
-        if self._detour:
-            wx, wy = self._detour[0]
-            return math.atan2(wy - here[1], wx - here[0])
-        near = [c for c in circles if math.dist(c[:2], here) < cfg.detour_horizon + c[2]]
-        blocking = [c for c in near if cuts(here, spot, c)]
-        if not blocking:
-            return look
-        disc = min(blocking, key=lambda c: math.dist(c[:2], here))
-        away = math.atan2(here[1] - disc[1], here[0] - disc[0])
-        # Hysteresis: a slide starts at the disc's edge and ends a little outside it.
-        sliding_off = was_sliding and disc[:2] == self._slide_from
-        if math.dist(disc[:2], here) < disc[2] + (SLIDE_EXIT_MARGIN if sliding_off else 0.0):
-            # Already too close to go round it by a plan: slide off along its edge (a little
-            # outwards), on the side nearer where the pilot wants to look.
-            sides = (away + SLIDE_ANGLE, away - SLIDE_ANGLE)
-            self._sliding, self._slide_from = True, (disc[0], disc[1])
-            return min(sides, key=lambda h: abs(wrap_angle(h - look)))
-        options = [arc_detour(here, spot, disc, side) for side in (1, -1)]
-        self._detour = min(options, key=lambda d: path_length(here, [*d, spot]))
-        self._detour_disc = disc
-        self._committed = was_sliding
-        wx, wy = self._detour[0]
-        return math.atan2(wy - here[1], wx - here[0])
+        horizon = min(self.cfg.detour_horizon, max(rho, MIN_HORIZON))
+        found = clear_heading(here, look, keepouts, horizon, self._side)
+        if found is not None and abs(wrap_angle(found[0] - look)) > self.cfg.detour_look_limit:
+            tight = clear_heading(here, look, keepouts, horizon, self._side, soft_cost=0.0)
+            if tight is not None and abs(wrap_angle(tight[0] - look)) <= self.cfg.detour_look_limit:
+                found = tight
+        if found is None:
+            nearest = min(keepouts, key=lambda k: math.dist((k.x, k.y), here))
+            return math.atan2(here[1] - nearest.y, here[0] - nearest.x)
+        steer, side = found
+        if side != 0:
+            self._side = side
+        elif not any(math.dist((k.x, k.y), here) < horizon + k.soft for k in keepouts):
+            self._side = 0  # nothing near: the next thing in the way may be gone round either way
+        return steer
 
     def _look_at(
         self, state: WorldState, view: View, pair: list[Person], ux: float, uy: float
@@ -187,7 +129,6 @@ class FollowBehaviour(Behaviour):
         theta: float,
         steer: float,
         look_rate: float,
-        cone: float | None = None,
     ) -> tuple[float, float]:
         """Turn to `steer`, close the distance error, and feed the pair's pace forward."""
         cfg = self.cfg
@@ -206,6 +147,6 @@ class FollowBehaviour(Behaviour):
             cfg.v_max,
         )
         if speed >= 0.0:
-            return min(speed, cap) * cone_gate(alpha, cone or cfg.follow_cone), omega
+            return min(speed, cap) * cone_gate(alpha, cfg.follow_cone), omega
         # Too close: back off, only while facing them.
         return max(speed, cfg.v_min) * cone_gate(alpha, cfg.drive_cone), omega
