@@ -84,6 +84,7 @@ def write_untrained_artifact(
     out: Path,
     task: str = "group",
     edit: Callable[[dict[str, np.ndarray]], None] | None = None,
+    created: str = "2000-01-01T00:00:00+00:00",
 ) -> str:
     """An artifact of an untrained (seeded) `name` policy; its content hash. `edit` may
     change the weights in place before they are written (tests make broken policies)."""
@@ -101,7 +102,7 @@ def write_untrained_artifact(
         "task": task,
         "config": policy.config_dict(),
         "normalisation": normalisation,
-        "created": "2000-01-01T00:00:00+00:00",
+        "created": created,
     }
     return write_artifact(out, manifest, arrays)
 

@@ -221,3 +221,17 @@ def test_a_policy_that_starts_failing_falls_back_within_the_tick(
             assert status["errors"] >= 1
     finally:
         stop_service(proc)
+
+
+def test_a_bare_policy_name_takes_the_newest_artifact_of_the_task(tmp_path: Path) -> None:
+    from services.policy.catalog import Spec, resolve_artifact
+
+    write_untrained_artifact("lstm", tmp_path / "lstm-group", "group", created="2026-01-01")
+    write_untrained_artifact("lstm", tmp_path / "lstm-follow", "follow", created="2026-02-01")
+    write_untrained_artifact("lstm", tmp_path / "old-group", "group", created="2025-01-01")
+    spec = Spec("lstm", None)
+    assert resolve_artifact(spec, tmp_path, "group") == tmp_path / "lstm-group"
+    assert resolve_artifact(spec, tmp_path, "follow") == tmp_path / "lstm-follow"
+    # No task, or none of that task: the newest of all.
+    assert resolve_artifact(spec, tmp_path) == tmp_path / "lstm-follow"
+    assert resolve_artifact(spec, tmp_path, "approach") == tmp_path / "lstm-follow"

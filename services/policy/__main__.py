@@ -57,7 +57,9 @@ class PolicyServiceConfig:
     """The service's settings; `--policy-config FILE` overrides, flags override that.
 
     `policy` / `artifact` are the policy run at start (an artifact path, a name under
-    `model_dir` or a content-hash prefix; empty: the newest of that policy there). A
+    `model_dir` or a content-hash prefix; empty: the newest of that policy there).
+    `task` is what a policy named without an artifact is taken for (the newest artifact
+    of that task); empty: the task of the artifact it started with. A
     learned policy that cannot be loaded leaves the service on `hardcoded`, with the
     error in the status: the robot never starts without a controller.
     """
@@ -65,6 +67,7 @@ class PolicyServiceConfig:
     policy: str = "hardcoded"
     artifact: str = ""
     model_dir: str = "models"
+    task: str = ""
     status_period: float = 1.0
     #: How long a `use` / `shadow` query waits for its swap before replying "pending".
     reply_timeout: float = 15.0
@@ -92,6 +95,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default=None, help="policy at start (default hardcoded)")
     parser.add_argument("--artifact", default=None, help="its artifact (path, name, hash)")
     parser.add_argument("--model-dir", default=None, help="where artifacts live (models/)")
+    parser.add_argument(
+        "--task", default=None, help="task a bare policy name loads for (the start's)"
+    )
 
 
 def config_from_args(ns: argparse.Namespace) -> PolicyServiceConfig:
@@ -104,7 +110,12 @@ def config_from_args(ns: argparse.Namespace) -> PolicyServiceConfig:
     )
     overrides = {
         k: v
-        for k, v in (("policy", ns.policy), ("artifact", ns.artifact), ("model_dir", ns.model_dir))
+        for k, v in (
+            ("policy", ns.policy),
+            ("artifact", ns.artifact),
+            ("model_dir", ns.model_dir),
+            ("task", ns.task),
+        )
         if v is not None
     }
     return replace(config, **overrides)
@@ -113,7 +124,7 @@ def config_from_args(ns: argparse.Namespace) -> PolicyServiceConfig:
 def initial_policy(config: PolicyServiceConfig) -> tuple[Policy, str]:
     """The policy to start with, and why it is not the configured one ("" if it is)."""
     try:
-        return load_policy(config.spec, config.model_dir), ""
+        return load_policy(config.spec, config.model_dir, config.task), ""
     except LoadError as exc:
         return create("hardcoded"), f"start with {config.spec} failed, running hardcoded: {exc}"
 
@@ -126,11 +137,13 @@ class PolicyService:
         self.config = config
         policy, error = initial_policy(config)
         model_dir = config.model_dir
+        #: What a bare `use NAME` loads for: configured, or what the start was trained on.
+        self.task = config.task or policy.task
         self.switcher = PolicySwitcher(
             policy,
-            lambda spec: load_policy(spec, model_dir),
+            lambda spec: load_policy(spec, model_dir, self.task),
             config.switcher,
-            identify=lambda spec: identify(spec, model_dir),
+            identify=lambda spec: identify(spec, model_dir, self.task),
         )
         if error:
             log.error("%s", error)

@@ -5,8 +5,10 @@ in the order tried: a directory path (absolute, or relative to the working
 directory), a directory under the model directory, or a content-hash prefix (at
 least 6 hex digits) of exactly one artifact found there. A learned policy named
 without an artifact takes the newest (manifest `created`) artifact of that
-policy in the model directory. Every failure is a `LoadError` whose message says
-what was asked, where it looked and what it found, so a query reply can carry it.
+policy in the model directory, of the service's task where there is one (so that
+`use lstm` on the group task does not pick up a newer follow model). Every failure
+is a `LoadError` whose message says what was asked, where it looked and what it
+found, so a query reply can carry it.
 """
 
 from __future__ import annotations
@@ -110,8 +112,9 @@ def scan_artifacts(model_dir: str | Path) -> tuple[list[ArtifactInfo], list[str]
     return found, broken
 
 
-def resolve_artifact(spec: Spec, model_dir: str | Path) -> Path | None:
-    """The artifact directory `spec` means (None for a policy that takes none)."""
+def resolve_artifact(spec: Spec, model_dir: str | Path, task: str = "") -> Path | None:
+    """The artifact directory `spec` means (None for a policy that takes none); a bare
+    name prefers artifacts of `task`."""
     try:
         cls = policy_class(spec.name)
     except UnknownPolicyError as exc:
@@ -127,6 +130,7 @@ def resolve_artifact(spec: Spec, model_dir: str | Path) -> Path | None:
             raise LoadError(
                 f"no {spec.name} artifact in {root}/ (train one, or give {spec.name}@PATH)"
             )
+        mine = [a for a in mine if a.task == task] or mine
         return max(mine, key=lambda a: (a.created, str(a.path))).path
     for candidate in (Path(spec.artifact), root / spec.artifact):
         if candidate.is_dir():
@@ -144,9 +148,9 @@ def resolve_artifact(spec: Spec, model_dir: str | Path) -> Path | None:
     )
 
 
-def load_policy(spec: Spec, model_dir: str | Path) -> Policy:
+def load_policy(spec: Spec, model_dir: str | Path, task: str = "") -> Policy:
     """A fresh (reset) policy for `spec`; LoadError says why not."""
-    path = resolve_artifact(spec, model_dir)
+    path = resolve_artifact(spec, model_dir, task)
     if path is None:
         return create(spec.name)
     try:
@@ -174,10 +178,10 @@ def catalog(model_dir: str | Path) -> dict[str, Any]:
     }
 
 
-def identify(spec: Spec, model_dir: str | Path) -> str:
+def identify(spec: Spec, model_dir: str | Path, task: str = "") -> str:
     """What `spec` resolves to, `name` or `name@content_hash`, from the manifest alone:
     how the service recognises a policy it still holds warm. LoadError as `load_policy`."""
-    path = resolve_artifact(spec, model_dir)
+    path = resolve_artifact(spec, model_dir, task)
     if path is None:
         return spec.name
     try:
