@@ -79,8 +79,10 @@ def run_task(
     reuse: bool,
     train_overrides: dict[str, Any],
     log: Any,
+    command: str = "",
 ) -> dict[str, Any]:
-    """Train (or reuse) every policy of one task; their metrics and training times."""
+    """Train (or reuse) every policy of one task; their metrics and training times.
+    `command` (this table's command line) is what the artifacts it trains record."""
     from services.policy.dataset import load_dataset
     from services.policy.registry import create
     from services.policy.train import evaluate, split_of, train_policy
@@ -95,7 +97,10 @@ def run_task(
         path = artifact_dir(artifacts, name, task)
         manifest = _reusable(path, dataset.hash, seed) if reuse else None
         if manifest is None:
-            manifest = train_policy(name, task, dataset, path, settings=settings, log=log).manifest
+            trained = train_policy(
+                name, task, dataset, path, settings=settings, log=log, command=command
+            )
+            manifest = trained.manifest
         else:
             log(f"table1 {task}: reusing {path} ({manifest['content_hash'][:12]})")
         if split is None:
@@ -273,6 +278,7 @@ def table1_main(ns: argparse.Namespace) -> int:
                 reuse=ns.reuse,
                 train_overrides=overrides,
                 log=log,
+                command=getattr(ns, "command_line", ""),
             )
     except (ValueError, OSError) as exc:
         print(f"telesocial table1: {exc}", file=sys.stderr)

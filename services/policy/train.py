@@ -95,7 +95,8 @@ def train_policy(
 ) -> TrainResult:
     """Fit policy `name` on `data` (paths, or a loaded Dataset) and write `out` if given.
 
-    `command` is the command line recorded in the manifest as the artifact's origin.
+    `command` is the command line recorded in the manifest as the artifact's origin, with
+    the source revision at the start (`git describe --dirty`).
     """
     import torch
 
@@ -103,6 +104,9 @@ def train_policy(
     from services.policy.registry import create
     from telesocial.provenance import source_revision
 
+    # The code that trains is the code as it is now: a tree edited during a long fit must
+    # not be what the manifest names.
+    revision = source_revision()
     settings = settings or TrainConfig()
     torch.set_num_threads(settings.threads)
     policy = create(name, **(config or {}))
@@ -152,7 +156,7 @@ def train_policy(
         },
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": command,
-        "source_revision": source_revision(),
+        "source_revision": revision,
         "versions": _versions(),
     }
     out_path = Path(out) if out is not None else None
