@@ -56,7 +56,16 @@ class PeopleTracker(Protocol):
         scans: Sequence[Detections],
         selection: TargetSelection | None = None,
         selection_pose: Pose2D | None = None,
-    ) -> Tracks: ...
+    ) -> Tracks:
+        """One frame: update, select, output; the Tracks of `stamp`. Shared by the
+        trackers that subclass this protocol.
+
+        `selection_pose` is the odometry at the selection's stamp (default: `pose`).
+        """
+        self.update(stamp, pose, scans)
+        if selection is not None:
+            self.select(selection, selection_pose or pose)
+        return self.output()
 
 
 def robot_to_odom(pose: Pose2D, points: np.ndarray) -> np.ndarray:

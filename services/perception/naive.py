@@ -24,6 +24,7 @@ import numpy as np
 
 from schemas.messages import Detections, Header, TargetSelection, Tracks
 from services.perception.common import (
+    PeopleTracker,
     Pose2D,
     detection_arrays,
     odom_to_robot,
@@ -49,7 +50,7 @@ class _NaiveTrack:
     shown: bool = False
 
 
-class NaiveTracker:
+class NaiveTracker(PeopleTracker):
     """Greedy nearest neighbour on raw detections; see the module docstring."""
 
     def __init__(self, config: NaiveConfig | None = None) -> None:
@@ -65,19 +66,6 @@ class NaiveTracker:
         self.target_id: int | None = None
         self._pending: tuple[float, float] | None = None
         self._lost_at: tuple[float, float] | None = None
-
-    def step(
-        self,
-        stamp: float,
-        pose: Pose2D,
-        scans: Sequence[Detections],
-        selection: TargetSelection | None = None,
-        selection_pose: Pose2D | None = None,
-    ) -> Tracks:
-        self.update(stamp, pose, scans)
-        if selection is not None:
-            self.select(selection, selection_pose or pose)
-        return self.output()
 
     def _points(
         self, pose: Pose2D, scans: Sequence[Detections]

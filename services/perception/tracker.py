@@ -49,7 +49,7 @@ import numpy as np
 
 from schemas.messages import Detections, Header, TargetSelection, Track, Tracks
 from services.perception.association import gnn
-from services.perception.common import Pose2D, detection_arrays
+from services.perception.common import PeopleTracker, Pose2D, detection_arrays
 from services.perception.config import TrackerConfig
 from services.perception.ground_truth import make_track
 from services.perception.kalman import FilterBank
@@ -107,7 +107,7 @@ def _turn(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, c, -s], [0, 0, s, c]])
 
 
-class Tracker:
+class Tracker(PeopleTracker):
     """Multi-person tracker; see the module docstring. Not thread-safe: one caller."""
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
@@ -182,23 +182,6 @@ class Tracker:
         return self.table[:, ID] == (-1.0 if target is None else float(target))
 
     # -- one frame ---------------------------------------------------------
-
-    def step(
-        self,
-        stamp: float,
-        pose: Pose2D,
-        scans: Sequence[Detections],
-        selection: TargetSelection | None = None,
-        selection_pose: Pose2D | None = None,
-    ) -> Tracks:
-        """One frame: predict, update with each scan, manage, select; the Tracks of `stamp`.
-
-        `selection_pose` is the odometry at the selection's stamp (default: `pose`).
-        """
-        self.update(stamp, pose, scans)
-        if selection is not None:
-            self.select(selection, selection_pose or pose)
-        return self.output()
 
     def update(self, stamp: float, pose: Pose2D, scans: Sequence[Detections]) -> None:
         """Predict to `stamp` and apply each scan (sequential updates); manage tracks."""
