@@ -143,6 +143,15 @@ def start_service(router: str, robot: str, model_dir: Path, *extra: str) -> subp
     )
 
 
+def wait_until_serving(node: Node, proc: subprocess.Popen[str], timeout: float = 30.0) -> None:
+    """Until the service answers a status query; RuntimeError if it exits or takes longer."""
+    deadline = time.monotonic() + timeout
+    while not [r for r in node.query("policy/control", {"op": "status"}) if r.ok]:
+        if time.monotonic() > deadline or proc.poll() is not None:
+            raise RuntimeError("the policy service did not come up")
+        time.sleep(0.2)
+
+
 def stop_service(proc: subprocess.Popen[str]) -> str:
     import signal
 
@@ -251,12 +260,7 @@ def run_live(
                     result.sent_at[stamp] = time.monotonic()
                 node.publish("perception/tracks", synthetic_tracks(i, stamp))
 
-            # Wait for the service to answer before the clock starts.
-            deadline = time.monotonic() + 30
-            while not [r for r in node.query("policy/control", {"op": "status"}) if r.ok]:
-                if time.monotonic() > deadline or proc.poll() is not None:
-                    raise RuntimeError("the policy service did not come up")
-                time.sleep(0.2)
+            wait_until_serving(node, proc)  # before the clock starts
             node.every(period, publish_tracks, name="tracks")
             time.sleep(2.0)
             with lock:

@@ -16,6 +16,7 @@ from bench.policy_swap import (
     start_service,
     stop_service,
     synthetic_tracks,
+    wait_until_serving,
     write_untrained_artifact,
 )
 from schemas.messages import Header, Tracks, Twist
@@ -60,10 +61,7 @@ def test_bad_requests_get_clear_errors_and_change_nothing(
     args = ZenohArgs(mode="client", connect=[router], robot="errbot")
     try:
         with Node("tester", args, handle_signals=False, announce=False) as node:
-            deadline = time.monotonic() + 30
-            while not [r for r in node.query("policy/control", {"op": "status"}) if r.ok]:
-                assert time.monotonic() < deadline and proc.poll() is None
-                time.sleep(0.2)
+            wait_until_serving(node, proc)
             commands = node.subscribe("policy/cmd_vel", capacity=256)
             for i in range(5):
                 node.publish("perception/tracks", synthetic_tracks(i, 10.0 + i))
@@ -177,10 +175,7 @@ def test_a_policy_that_starts_failing_falls_back_within_the_tick(
     args = ZenohArgs(mode="client", connect=[router], robot="fallbot")
     try:
         with Node("tester", args, handle_signals=False, announce=False) as node:
-            deadline = time.monotonic() + 30
-            while not [r for r in node.query("policy/control", {"op": "status"}) if r.ok]:
-                assert time.monotonic() < deadline and proc.poll() is None
-                time.sleep(0.2)
+            wait_until_serving(node, proc)
             commands: list[Twist] = []
             events: list[str] = []
             node.subscribe("policy/cmd_vel", commands.append, capacity=256)
