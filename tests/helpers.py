@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 
 def free_port() -> int:
@@ -22,3 +23,16 @@ def wait_for(predicate: Callable[[], bool], timeout: float = 5.0, step: float = 
             return True
         time.sleep(step)
     return predicate()
+
+
+def collect_short_episodes(
+    path: Path, task: str, steps: int, seed: int, episode_seconds: float
+) -> Path:
+    """A real lockstep recording of `steps` steps in episodes of `episode_seconds`."""
+    from evaluation.collect import collect
+    from services.sim.stepper import SimConfig
+    from telesocial.config import with_overrides
+
+    config = with_overrides(SimConfig(), {"world": {"duration": {task: episode_seconds}}})
+    collect(task, steps, seed, path, config=config, progress=False)  # type: ignore[arg-type]
+    return path

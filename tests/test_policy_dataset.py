@@ -7,22 +7,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation.collect import collect
 from schemas.mcap_io import McapWriter, read_by_topic
 from schemas.messages import Header, Tracks, TrialEvent, Twist
 from services.perception.ground_truth import make_track
 from services.policy.dataset import load_dataset, split_episodes
-from services.sim.stepper import SimConfig
-from telesocial.config import ConfigError, with_overrides
+from telesocial.config import ConfigError
+from tests.helpers import collect_short_episodes
 
 
 @pytest.fixture(scope="module")
 def follow_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """500 real lockstep steps of the follow task in 10 s episodes: 5 episodes."""
-    path = tmp_path_factory.mktemp("dataset") / "follow.mcap"
-    config = with_overrides(SimConfig(), {"world": {"duration": {"follow": 10.0}}})
-    collect("follow", 500, 11, path, config=config, progress=False)
-    return path
+    return collect_short_episodes(
+        tmp_path_factory.mktemp("dataset") / "follow.mcap", "follow", 500, 11, 10.0
+    )
 
 
 def test_a_collected_file_pairs_every_tick(follow_mcap: Path) -> None:

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation.collect import collect
 from schemas.mcap_io import McapWriter, read_by_topic
 from schemas.messages import Header, Track, Tracks
 from services.policy.artifact import (
@@ -34,8 +33,7 @@ from services.policy.registry import (
 )
 from services.policy.train import train_policy
 from services.policy.training import TrainConfig
-from services.sim.stepper import SimConfig
-from telesocial.config import with_overrides
+from tests.helpers import collect_short_episodes
 
 LEARNED = ["conv", "dbsoc", "gbr", "lstm"]
 #: Brief training: enough to move the weights, small enough for the suite's budget.
@@ -47,9 +45,7 @@ SMALL = {"gbr": {"n_estimators": 15}}
 def group_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """600 real lockstep steps of the group task in 12 s episodes (5 episodes)."""
     path = tmp_path_factory.mktemp("policy-data") / "group.mcap"
-    config = with_overrides(SimConfig(), {"world": {"duration": {"group": 12.0}}})
-    collect("group", 600, 7, path, config=config, progress=False)
-    return path
+    return collect_short_episodes(path, "group", 600, 7, 12.0)
 
 
 @pytest.fixture(scope="session")
