@@ -35,7 +35,9 @@ approach
     the time it took, its distance to the target while waiting, and how deep it went
     into the confederates' o-space (the disc inside them).
 all tasks
-    Collisions (steps with state.collision); pass: none. The pilot's cost: wall time of
+    Collisions (steps with state.collision: the robot's disc overlaps a person's) and
+    furniture contacts (steps on which it overlaps a furniture leg's disc, which the world
+    does not stop); pass: none of either. The pilot's cost: wall time of
     act() per call, and of the whole world + pilot step (× real time).
 """
 
@@ -54,6 +56,7 @@ from pathlib import Path
 from typing import Any
 
 from services.sim.expert import ExpertPilot, PilotConfig
+from services.sim.expert.navigator import CLUTTER_RADIUS
 from services.sim.sensors import LaserConfig, RgbdConfig, RgbdDetector
 from services.sim.state import TASKS, Task, WorldState, to_robot_frame, wrap_angle
 from services.sim.stepper import SimConfig, pilot_for_base
@@ -85,6 +88,8 @@ class EpisodeResult:
     variant: str
     steps: int = 0
     collisions: int = 0
+    #: Steps on which the robot's disc overlaps a furniture leg's.
+    furniture_contacts: int = 0
     #: act() and world.step wall time per call, µs.
     act_us: list[float] = field(default_factory=list)
     world_us: list[float] = field(default_factory=list)
@@ -115,6 +120,7 @@ class EpisodeResult:
             "variant": self.variant,
             "steps": self.steps,
             "collisions": self.collisions,
+            "furniture_contacts": self.furniture_contacts,
             "act_us_mean": round(_mean(self.act_us), 1),
         }
         if self.task == "group":
@@ -196,10 +202,19 @@ def run_episode(
         result.world_us.append((stepped - acted) * 1e6)
         result.steps += 1
         result.collisions += int(state.collision)
+        result.furniture_contacts += int(touches_furniture(state))
         # Measured on the state the step led to, against the goal steered to during it.
         measure.observe(state, action.goal, pilot)
     measure.finish(result, world, pilot)
     return result
+
+
+def touches_furniture(state: WorldState) -> bool:
+    """Whether the robot's disc overlaps a furniture leg's (the world lets it: legs are
+    only there for the laser, so the measure has to look)."""
+    reach = state.robot.radius + CLUTTER_RADIUS
+    x, y = state.robot.x, state.robot.y
+    return any((lx - x) ** 2 + (ly - y) ** 2 < reach * reach for lx, ly in state.clutter)
 
 
 class GroupMeasure:
@@ -320,16 +335,18 @@ def summarise(task: str, results: list[EpisodeResult]) -> dict[str, Any]:
     world = [x for r in results for x in r.world_us]
     steps = sum(r.steps for r in results)
     collisions = sum(r.collisions for r in results)
+    contacts = sum(r.furniture_contacts for r in results)
     out: dict[str, Any] = {
         "episodes": len(results),
         "steps": steps,
         "collisions": collisions,
+        "furniture_contacts": contacts,
         "act_us_mean": round(_mean(act), 1),
         "act_us_p99": round(_percentile(act, 0.99), 1),
         "world_us_mean": round(_mean(world), 1),
         "x_real_time_world_plus_pilot": round(1e5 / (_mean(act) + _mean(world))),
     }
-    checks = {"no collisions": collisions == 0}
+    checks = {"no collisions": collisions == 0, "no furniture contacts": contacts == 0}
     if task == "group":
         dist = [x for r in results for x in r.settled_distance]
         face = [x for r in results for x in r.settled_facing_deg]

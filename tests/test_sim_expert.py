@@ -348,6 +348,7 @@ def test_act_is_cheap_with_ten_people() -> None:
 def test_closed_loop_group() -> None:
     summary = summarise("group", [run_episode("group", 0, e, PilotConfig()) for e in range(5)])
     assert summary["collisions"] == 0
+    assert summary["furniture_contacts"] == 0
     assert summary["settled_fraction"] > 0.15
     assert summary["median_distance"] <= 0.25
     assert summary["median_facing_deg"] <= 20.0
@@ -356,6 +357,7 @@ def test_closed_loop_group() -> None:
 def test_closed_loop_follow() -> None:
     summary = summarise("follow", [run_episode("follow", 0, e, PilotConfig()) for e in range(5)])
     assert summary["collisions"] == 0
+    assert summary["furniture_contacts"] == 0
     assert 1.0 <= summary["mean_distance"] <= 1.9
     assert summary["in_range_fraction"] >= 0.93
 
@@ -364,6 +366,7 @@ def test_closed_loop_approach_goes_waits_and_comes_back() -> None:
     results = [run_episode("approach", 0, e, PilotConfig()) for e in range(4)]
     summary = summarise("approach", results)
     assert summary["collisions"] == 0
+    assert summary["furniture_contacts"] == 0
     assert summary["returned_fraction"] == 1.0
     assert summary["max_ospace_intrusion"] == 0.0
     assert 1.0 <= summary["median_wait_distance"] <= 1.4
