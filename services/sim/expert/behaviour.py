@@ -12,7 +12,7 @@ import math
 from services.sim.expert.config import PilotConfig
 from services.sim.expert.geometry import Circle, OSpace, estimate_ospace
 from services.sim.expert.heading import Keepout
-from services.sim.expert.navigator import CLUTTER_RADIUS, Intent, Navigator, View
+from services.sim.expert.navigator import PASS_SLACK, Intent, Navigator, View
 from services.sim.state import Person, WorldState
 
 #: Moves (m, |dx| + |dy|) and turns (rad) smaller than this are sway, not a new o-space.
@@ -85,19 +85,15 @@ def ospace_disc(space: OSpace, members: list[Person], clearance: float) -> Circl
     return (space.cx, space.cy, max(reach, space.radius) + clearance)
 
 
-#: Least gap kept between the robot's body and something it passes when already close.
-HARD_GAP = 0.05
-
-
 def other_keepouts(
     state: WorldState, view: View, skip: set[int], cfg: PilotConfig
 ) -> list[Keepout]:
     """What a path keeps out of, besides the people of `skip`: furniture legs, other
     conversations (never crossed) and people standing alone. The soft radius is the
-    clearance the planner keeps; the hard one the least a robot already closer accepts
-    (body to body plus HARD_GAP; a conversation's o-space is never entered)."""
-    body = state.robot.radius + HARD_GAP
-    out = [Keepout(x, y, r, body + CLUTTER_RADIUS) for x, y, r in view.clutter_circles]
+    clearance the planner keeps; the hard one the least a robot already closer accepts:
+    body to body plus the brake's margin and PASS_SLACK (a conversation's o-space is
+    never entered)."""
+    out = list(view.furniture)
     grouped: set[int] = set(skip)
     for group in state.groups:
         if grouped.intersection(group.members):
@@ -111,7 +107,8 @@ def other_keepouts(
     standing = set(view.standing_ids)
     for p in state.people:
         if p.id not in grouped and p.id in standing:
-            out.append(Keepout(p.x, p.y, cfg.path_clearance, body + p.radius))
+            hard = state.robot.radius + p.radius + cfg.collision_margin + PASS_SLACK
+            out.append(Keepout(p.x, p.y, max(cfg.path_clearance, hard), hard))
     return out
 
 

@@ -77,6 +77,10 @@ class PilotConfig:
     ospace_clearance: float = 0.9
     #: Braking keeps at least this gap between the robot's body and anyone's.
     collision_margin: float = 0.12
+    #: ...and this much from a furniture leg's: a leg never steps into the robot's way,
+    #: so the room kept for a person who might is not needed. With the larger margin the
+    #: brake held the follower to a crawl beside the legs it went round (issue 3).
+    furniture_margin: float = 0.05
     #: Deceleration the last-moment brake counts on: 70 % of the base's, a margin.
     emergency_decel: float = 0.84
     #: How hard a person ahead may stop (m/s²), for following close behind a walker.
@@ -212,6 +216,9 @@ class PilotConfig:
             < self.align_tolerance
             < self.realign_tolerance,
             "slow_distance < free_distance": self.slow_distance < self.free_distance,
+            "0 <= furniture_margin <= collision_margin": 0
+            <= self.furniture_margin
+            <= self.collision_margin,
             "0 < slow_speed <= cruise_speed": 0 < self.slow_speed <= self.cruise_speed,
             "0 <= reaction_delay_min <= reaction_delay_max": 0
             <= self.reaction_delay_min

@@ -118,17 +118,20 @@ def brake_for_obstacles(
     v: float,
     pose: Pose,
     robot_radius: float,
-    obstacles: Iterable[tuple[float, float, float, float, float]],
+    obstacles: Iterable[tuple[float, float, float, float, float, float]],
     room: tuple[float, float],
     cfg: PilotConfig,
     lag: float,
+    omega: float = 0.0,
 ) -> float:
     """`v` reduced so that the robot can stop before touching anything ahead (or behind,
-    when reversing): people and clutter as (x, y, radius, vx, vy), and the room's walls.
+    when reversing): people and clutter as (x, y, radius, vx, vy, margin), and the
+    room's walls.
 
-    The robot is a disc, so turning is always safe; only the straight sweep of its body
-    along its heading is checked, with the obstacle's closing speed and the pilot's
-    reaction lag eating into the stopping distance.
+    What is checked is the sweep of the robot's body along the arc it is driving, the
+    turn rate `omega` held: a straight sweep misses the leg beside the robot that a turn
+    at speed swings it into. The gap kept is the obstacle's own margin; the obstacle's
+    closing speed and the pilot's reaction lag eat into the stopping distance.
     """
     if v == 0.0:
         return 0.0
@@ -136,23 +139,21 @@ def brake_for_obstacles(
     c, s = math.cos(theta), math.sin(theta)
     sign = 1.0 if v > 0 else -1.0
     limit = abs(v)
-    margin = cfg.collision_margin
-    for ox, oy, radius, ovx, ovy in obstacles:
+    # The path's curvature, left of the direction of motion positive: reversing, that
+    # direction is behind the robot, and its left is the robot's right.
+    kappa = omega / abs(v)
+    for ox, oy, radius, ovx, ovy, margin in obstacles:
         dx, dy = ox - x, oy - y
         ahead = sign * (c * dx + s * dy)
-        if ahead <= 0.0:
-            continue
-        side = -s * dx + c * dy
+        side = sign * (-s * dx + c * dy)
         contact = robot_radius + radius
-        if abs(side) >= contact + margin:
-            continue
         # The margin shrinks to what is left of it, so that something already within it
         # (beside the robot) does not freeze it; touching is never allowed.
         now = math.sqrt(dx * dx + dy * dy)
         width = max(contact + 0.005, min(contact + margin, now - 0.02))
-        if abs(side) >= width:
+        free = free_along_arc(ahead, side, kappa, width)
+        if free == math.inf:
             continue
-        free = ahead - math.sqrt(width * width - side * side)
         along = sign * (c * ovx + s * ovy)  # > 0: moving away ahead of the robot
         # Someone walking away ahead may stop at any moment, but needs room to: what they
         # travel while stopping is room the robot has too. Someone coming closer eats it.
@@ -164,6 +165,32 @@ def brake_for_obstacles(
     wall = _wall_distance(x, y, sign * c, sign * s, room) - robot_radius - cfg.collision_margin
     limit = min(limit, _safe_speed(wall, cfg, lag))
     return sign * limit
+
+
+def free_along_arc(ahead: float, side: float, kappa: float, width: float) -> float:
+    """How far the robot's centre travels along an arc of curvature `kappa` (turning
+    left of its direction of motion positive) before it comes within `width` of a
+    point `ahead` of it and to its `side` (left positive); inf if it does not within
+    half a turn (the pilot does not hold a turn that long)."""
+    if abs(kappa) < 1e-3:  # straight, to a millimetre in a metre
+        if ahead <= 0.0 or abs(side) >= width:
+            return math.inf
+        return ahead - math.sqrt(width * width - side * side)
+    if kappa < 0.0:  # a right turn is a left turn mirrored
+        kappa, side = -kappa, -side
+    r = 1.0 / kappa
+    # Round the turn's centre, (0, r) from the robot: the point's distance from it, and
+    # the angle the robot goes round before it is level with the point.
+    d = math.hypot(ahead, r - side)
+    if abs(d - r) >= width:
+        return math.inf
+    level = math.atan2(ahead, r - side) % (2.0 * math.pi)
+    # Within `width` for this half-angle either side of level (the law of cosines).
+    half = math.acos(clip((r * r + d * d - width * width) / (2.0 * r * d), -1.0, 1.0))
+    first = level - half
+    if first > math.pi:
+        return math.inf
+    return max(first, 0.0) * r
 
 
 def _safe_speed(free: float, cfg: PilotConfig, lag: float) -> float:

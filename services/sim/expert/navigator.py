@@ -16,12 +16,19 @@ import numpy as np
 from services.sim.expert.config import PilotConfig
 from services.sim.expert.control import Pose, PoseController, drive_towards, social_speed_cap
 from services.sim.expert.geometry import Bounds, Circle, path_length, plan_path
+from services.sim.expert.heading import Keepout, clear_heading
 from services.sim.state import Person, WorldState
 
-#: An obstacle for the brake: (x, y, radius, vx, vy).
-Obstacle = tuple[float, float, float, float, float]
+#: An obstacle for the brake: (x, y, radius, vx, vy, the gap the brake keeps from it).
+Obstacle = tuple[float, float, float, float, float, float]
 #: Furniture legs are thin: they brake the robot as discs this big.
 CLUTTER_RADIUS = 0.05
+#: A path at a keep-out's hard clearance passes this much outside the brake's margin,
+#: so that the brake lets through at speed what the planner chose (heading.py).
+PASS_SLACK = 0.01
+#: How far ahead the navigator checks its heading against the furniture legs' hard
+#: clearance: about a second at the pilot's pace.
+ESCAPE_HORIZON = 0.5
 #: The path is planned again this often, and at once when the goal moves this far.
 REPLAN_PERIOD = 1.0
 GOAL_MOVED = 0.1
@@ -44,6 +51,9 @@ class View:
     clutter_xy: list[tuple[float, float]]
     #: Furniture legs as discs for the planner: the robot's body and a margin round each.
     clutter_circles: list[Circle]
+    #: The same legs as keep-outs: the planner's clearance, and the least the brake lets
+    #: the robot pass at (body to body, the brake's margin and PASS_SLACK).
+    furniture: list[Keepout]
     bounds: Bounds
     room: tuple[float, float]
 
@@ -57,9 +67,13 @@ class View:
         x = robot.x + robot.v * lookahead * math.cos(mid)
         y = robot.y + robot.v * lookahead * math.sin(mid)
         standing = [p for p in state.people if math.hypot(p.vx, p.vy) < cfg.walking_speed]
-        obstacles = [(p.x, p.y, p.radius, p.vx, p.vy) for p in state.people]
-        obstacles += [(lx, ly, CLUTTER_RADIUS, 0.0, 0.0) for lx, ly in state.clutter]
+        margin = cfg.collision_margin
+        obstacles = [(p.x, p.y, p.radius, p.vx, p.vy, margin) for p in state.people]
+        margin = cfg.furniture_margin
+        obstacles += [(lx, ly, CLUTTER_RADIUS, 0.0, 0.0, margin) for lx, ly in state.clutter]
         m = cfg.wall_margin
+        hard = robot.radius + CLUTTER_RADIUS + cfg.furniture_margin + PASS_SLACK
+        soft = max(cfg.clutter_clearance, hard)
         return cls(
             pose=(x, y, theta),
             people=state.people,
@@ -68,6 +82,7 @@ class View:
             obstacles=obstacles,
             clutter_xy=state.clutter,
             clutter_circles=[(cx, cy, cfg.clutter_clearance) for cx, cy in state.clutter],
+            furniture=[Keepout(cx, cy, soft, hard) for cx, cy in state.clutter],
             bounds=(m, m, state.width - m, state.depth - m),
             room=(state.width, state.depth),
         )
@@ -154,8 +169,9 @@ class Navigator:
         if len(self.path) > 1:
             self.controller.reset()
             remaining = path_length(pose[:2], self.path)
-            return drive_towards(pose, self.path[0], remaining, v_cap, self.cfg)
-        return self._final_leg(pose, goal, v_cap)
+            waypoint = clear_of_furniture(pose, self.path[0], view)
+            return drive_towards(pose, waypoint, remaining, v_cap, self.cfg)
+        return self._final_leg(pose, goal, v_cap, view)
 
     def _track_goal(self, goal: Pose, intent: Intent, view: View, t: float) -> None:
         moved = (
@@ -191,7 +207,7 @@ class Navigator:
                 break
             self.path.pop(0)
 
-    def _final_leg(self, pose: Pose, goal: Pose, v_cap: float) -> tuple[float, float]:
+    def _final_leg(self, pose: Pose, goal: Pose, v_cap: float, view: View) -> tuple[float, float]:
         if self._overshoot_due:
             # Brake late: aim a little past the goal, along the way in.
             self._overshoot_due = False
@@ -201,10 +217,32 @@ class Navigator:
                 extra = self.rng.uniform(self.cfg.overshoot_min, self.cfg.overshoot_max)
                 self._overshoot = (goal[0] + extra * dx / dist, goal[1] + extra * dy / dist)
         if self._overshoot is not None:
-            v, omega = self.controller.command(pose, (*self._overshoot, goal[2]), v_cap)
+            aim = clear_of_furniture(pose, self._overshoot, view)
+            v, omega = self.controller.command(pose, (*aim, goal[2]), v_cap)
             if not self.controller.arrived:
                 return v, omega
             # Carried past: notice, and come back to the real goal.
             self._overshoot = None
             self.controller.reset()
-        return self.controller.command(pose, goal, v_cap)
+        aim = clear_of_furniture(pose, (goal[0], goal[1]), view)
+        return self.controller.command(pose, (*aim, goal[2]), v_cap)
+
+
+def clear_of_furniture(pose: Pose, point: tuple[float, float], view: View) -> tuple[float, float]:
+    """`point`, or, where heading straight for it would pass a furniture leg closer than
+    its hard clearance within ESCAPE_HORIZON, `point` turned about the robot (as far
+    away) onto the nearest heading that does not. The planned path keeps the larger
+    clearance; a robot that cut inside it on a turn would otherwise drive on at the leg,
+    and the brake would hold it there for good."""
+    x, y, _ = pose
+    dx, dy = point[0] - x, point[1] - y
+    distance = math.hypot(dx, dy)
+    if distance < 1e-9 or not view.furniture:
+        return point
+    wanted = math.atan2(dy, dx)
+    horizon = min(distance, ESCAPE_HORIZON)
+    found = clear_heading((x, y), wanted, view.furniture, horizon, soft_cost=0.0)
+    if found is None or found[0] == wanted:
+        return point
+    heading = found[0]
+    return (x + distance * math.cos(heading), y + distance * math.sin(heading))

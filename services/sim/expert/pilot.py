@@ -113,12 +113,14 @@ class ExpertPilot:
             view.room,
             cfg,
             self.hand.delay + cfg.dt,
+            omega,
         )
         v, omega = self.hand.apply(v, omega)
         # A last-instant reflex on what the base actually gets: the considered brake above
         # acts a reaction delay late, and a hand wobbles; this one never lets it touch.
+        pose = (robot.x, robot.y, robot.theta)
         v = brake_for_obstacles(
-            v, (robot.x, robot.y, robot.theta), robot.radius, view.obstacles, view.room, cfg, cfg.dt
+            v, pose, robot.radius, view.obstacles, view.room, cfg, cfg.dt, omega
         )
         return PilotAction(
             v=v, omega=omega, target_id=state.target_id, goal=intent.goal, wizard_action=wizard
