@@ -143,9 +143,12 @@ class PilotConfig:
     detour_horizon: float = 2.0
     #: Going round that turns the robot more than this from the pair (who would leave the
     #: picture) is put off: it backs away, facing them, until going round takes a smaller
-    #: turn, or they are farther than `detour_patience`.
+    #: turn, or they are farther than `detour_patience`, a metre inside the camera's
+    #: 4.5 m depth range (out of range goes the pair anyway then). 3.5 m: with the brake
+    #: no longer holding it beside legs, 1 follow episode of 400 (seeds 0-7) was out of
+    #: range > 2 s, against 5 at 3.0 m, 2 at 4.0 m and 13 at 2.0 m.
     detour_look_limit: float = math.radians(20.0)
-    detour_patience: float = 3.0
+    detour_patience: float = 3.5
     #: The front camera's field of view, which the follower keeps the pair in (RGB-D, 58°).
     camera_fov: float = math.radians(58.0)
     #: Closest the follower comes to either of the pair (centre to centre): with one
