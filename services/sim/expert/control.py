@@ -15,6 +15,8 @@ from services.sim.state import wrap_angle
 
 #: The robot's pose as the controller sees it: (x, y, theta).
 Pose = tuple[float, float, float]
+#: An obstacle for the brake: (x, y, radius, vx, vy, the gap the brake keeps from it).
+Obstacle = tuple[float, float, float, float, float, float]
 
 
 def clip(value: float, low: float, high: float) -> float:
@@ -118,7 +120,7 @@ def brake_for_obstacles(
     v: float,
     pose: Pose,
     robot_radius: float,
-    obstacles: Iterable[tuple[float, float, float, float, float, float]],
+    obstacles: Iterable[Obstacle],
     room: tuple[float, float],
     cfg: PilotConfig,
     lag: float,

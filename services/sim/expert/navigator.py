@@ -14,13 +14,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.sim.expert.config import PilotConfig
-from services.sim.expert.control import Pose, PoseController, drive_towards, social_speed_cap
+from services.sim.expert.control import (
+    Obstacle,
+    Pose,
+    PoseController,
+    drive_towards,
+    social_speed_cap,
+)
 from services.sim.expert.geometry import Bounds, Circle, path_length, plan_path
 from services.sim.expert.heading import Keepout, clear_heading
 from services.sim.state import Person, WorldState
 
-#: An obstacle for the brake: (x, y, radius, vx, vy, the gap the brake keeps from it).
-Obstacle = tuple[float, float, float, float, float, float]
 #: Furniture legs are thin: they brake the robot as discs this big.
 CLUTTER_RADIUS = 0.05
 #: A path at a keep-out's hard clearance passes this much outside the brake's margin,
@@ -49,10 +53,9 @@ class View:
     standing_ids: list[int]
     obstacles: list[Obstacle]
     clutter_xy: list[tuple[float, float]]
-    #: Furniture legs as discs for the planner: the robot's body and a margin round each.
-    clutter_circles: list[Circle]
-    #: The same legs as keep-outs: the planner's clearance, and the least the brake lets
-    #: the robot pass at (body to body, the brake's margin and PASS_SLACK).
+    #: Furniture legs as keep-outs: the planner's clearance (the robot's body and a
+    #: margin), and the least the brake lets the robot pass at (body to body, the
+    #: brake's margin and PASS_SLACK).
     furniture: list[Keepout]
     bounds: Bounds
     room: tuple[float, float]
@@ -81,11 +84,15 @@ class View:
             standing_ids=[p.id for p in standing],
             obstacles=obstacles,
             clutter_xy=state.clutter,
-            clutter_circles=[(cx, cy, cfg.clutter_clearance) for cx, cy in state.clutter],
             furniture=[Keepout(cx, cy, soft, hard) for cx, cy in state.clutter],
             bounds=(m, m, state.width - m, state.depth - m),
             room=(state.width, state.depth),
         )
+
+    @property
+    def clutter_circles(self) -> list[Circle]:
+        """Furniture legs as discs for the path planner: at the planner's clearance."""
+        return [(k.x, k.y, k.soft) for k in self.furniture]
 
     @property
     def clutter(self) -> np.ndarray:
