@@ -233,6 +233,18 @@ def test_people_walk_round_a_parked_robot() -> None:
     assert max(abs(p[0][1] - 5.0) for p in track) > 0.3
 
 
+def test_nobody_walks_into_a_parked_robot_even_unrepelled() -> None:
+    # With the robot's push off, only the hold-off stands between a walker aimed
+    # (almost) through it and an overlap: they stop short, slide past, and arrive.
+    robot = RobotState(x=5.0, y=5.0, theta=0.0)
+    person = walker(0, (5.0, 8.0), (5.15, 2.0))
+    config = WalkingConfig(robot_strength=0.0, robot_hold=0.05)
+    track = walk([person], robot, 20.0, config)
+    closest = min(math.dist(p[0], (robot.x, robot.y)) for p in track)
+    assert closest >= robot.radius + person.radius + config.robot_hold - 1e-9
+    assert math.dist((person.x, person.y), (5.15, 2.0)) < 0.1
+
+
 def test_head_on_walkers_pass_each_other() -> None:
     a, b = walker(0, (1.0, 5.0), (9.0, 5.0)), walker(1, (9.0, 5.0), (1.0, 5.0))
     robot = RobotState(x=0.5, y=0.5, theta=0.0)

@@ -65,6 +65,11 @@ class WalkingConfig:
     # (11 collision steps in 200 follow episodes); at 0.5 m none did.
     robot_strength: float = 5.0
     robot_range: float = 0.5
+    # Nobody walks into the robot: this close to touching it, the part of a walker's
+    # velocity towards it is dropped, and they stop short or slide past. Forces alone
+    # let a bystander squeezed between a conversation's o-space push and a robot that
+    # had braked to 0.06 m/s walk into it (4 collision steps in 1600 follow episodes).
+    robot_hold: float = 0.05
     # Walls are hard and short-ranged, so people can still stand near one.
     wall_strength: float = 3.0
     wall_range: float = 0.15
@@ -97,6 +102,8 @@ class WalkingConfig:
             "max_accel",
             "turn_rate",
         )
+        if self.robot_hold < 0:
+            raise ValueError(f"robot_hold must be >= 0, got {self.robot_hold}")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
@@ -162,6 +169,7 @@ class Sources:
     lowest: np.ndarray  # (N, 1) the least x and y of each person's centre (their radius)
     highest: np.ndarray  # (N, 2) the greatest x and y
     ospace_base: np.ndarray  # (N, K_discs) the disc columns' contact/range less the disc radius
+    robot_hold: np.ndarray  # (N,) centre distance to the robot within which nobody closes in
 
 
 def sources_of(
@@ -212,10 +220,11 @@ def sources_of(
     ospace_base = contact[:, n + 1 + n_clutter :] * (1.0 / cfg.ospace_range)
     fixed = np.array([0j] + [complex(x, y) for x, y in clutter] + [0j] * n_discs)
     walls = wall_offset(radius, width, depth, cfg)
+    hold = radius + robot_radius + cfg.robot_hold
     lowest = radius[:, None]
     highest = np.array([width, depth]) - lowest
     return Sources(
-        fixed, contact * inv_reach, amplitude, inv_reach, walls, lowest, highest, ospace_base
+        fixed, contact * inv_reach, amplitude, inv_reach, walls, lowest, highest, ospace_base, hold
     )
 
 
@@ -301,12 +310,34 @@ def _cap(vectors: np.ndarray, limit: float) -> np.ndarray:
     return vectors * np.minimum(1.0, limit / (np.abs(vectors) + 1e-12))
 
 
+def _hold_off(pos: np.ndarray, vel: np.ndarray, sources: Sources, dt: float) -> np.ndarray:
+    """`vel`, its part towards the robot cut so that nobody ends the step closer than
+    `robot_hold` (they stop short, or keep only the part of their walk that slides past)."""
+    rel = pos - sources.fixed[0]
+    dist = np.abs(rel) + 1e-12
+    closing = -(vel * rel.conj()).real / dist  # speed towards the robot, m/s
+    allowed = np.maximum(dist - sources.robot_hold, 0.0) * (1.0 / dt)
+    over = closing - allowed
+    if not (over > 0.0).any():
+        return vel
+    return vel + np.maximum(over, 0.0) * (rel / dist)
+
+
 def integrate(
-    crowd: Crowd, sources: Sources, width: float, depth: float, cfg: WalkingConfig, dt: float
+    crowd: Crowd,
+    sources: Sources,
+    width: float,
+    depth: float,
+    cfg: WalkingConfig,
+    dt: float,
+    hold: bool = True,
 ) -> None:
-    """One semi-implicit Euler step of `dt`; people stay inside the walls."""
+    """One semi-implicit Euler step of `dt`; people stay inside the walls and, with
+    `hold` (False when nobody can get near the robot this step), off the robot."""
     acc = social_acceleration(crowd, sources, width, depth, desired_velocity(crowd, cfg), cfg)
     vel = _cap(crowd.vel + acc * dt, cfg.max_speed)
+    if hold:
+        vel = _hold_off(crowd.pos, vel, sources, dt)
     pos = crowd.pos + vel * dt
     xy = pos.view(float).reshape(-1, 2)
     inside = np.minimum(np.maximum(xy, sources.lowest), sources.highest)
@@ -359,8 +390,11 @@ class SocialForce:
                 self._radii = radii
         crowd = crowd_of(people)
         h = dt / substeps
+        # Mostly nobody is within a step's walk of the robot: skip the hold-off then.
+        reach = np.abs(crowd.pos - sources.fixed[0]) - sources.robot_hold
+        hold = bool((reach < cfg.max_speed * dt).any())
         for _ in range(substeps):
-            integrate(crowd, sources, width, depth, cfg, h)
+            integrate(crowd, sources, width, depth, cfg, h, hold)
         max_turn = cfg.turn_rate * dt
         moving = cfg.heading_speed
         for person, z, v in zip(people, crowd.pos.tolist(), crowd.vel.tolist(), strict=True):
