@@ -102,11 +102,11 @@ class WalkingConfig:
             "max_accel",
             "turn_rate",
         )
-        if self.robot_hold < 0:
-            raise ValueError(f"robot_hold must be >= 0, got {self.robot_hold}")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.robot_hold < 0:
+            raise ValueError(f"robot_hold must be >= 0, got {self.robot_hold}")
         if not 0.0 <= self.anisotropy <= 1.0:
             raise ValueError(f"anisotropy must be in [0, 1], got {self.anisotropy}")
 
