@@ -173,6 +173,49 @@ def test_follow_pair_walks_together_at_a_walking_pace() -> None:
     assert formations == {"side-by-side", "line"}
 
 
+def test_follow_pair_waits_for_a_member_held_back() -> None:
+    """Whoever falls behind their slot slows the pair's pace, down to a stop: two people
+    walking together do not leave one behind to jog after them."""
+    world = World("follow", seed=3)
+    scenario = world.scenario
+    world.state.robot.x, world.state.robot.y = 0.3, 0.3
+    while scenario.speed < 0.3 and not world.done:
+        world.step(0.0, 0.0)
+    held = scenario.pair[1]
+    speeds = []
+    for _ in range(60):  # 6 s, held on the spot (by a crowd, say)
+        x, y = held.x, held.y
+        world.step(0.0, 0.0)
+        held.x, held.y, held.vx, held.vy = x, y, 0.0, 0.0
+        speeds.append(scenario.speed)
+    lag = math.dist((held.x, held.y), scenario.slots[1])
+    assert speeds[-1] < 0.02, f"the pair walked on at {speeds[-1]:.2f} m/s"
+    assert lag < 2 * scenario.cfg.wait_lag + 0.15
+    # Let go, they walk on together.
+    for _ in range(100):
+        world.step(0.0, 0.0)
+    assert scenario.speed > 0.0 or scenario.stop_left > 0
+
+
+def test_follow_side_by_side_turns_keep_the_outer_walker_at_a_walking_pace() -> None:
+    """The slot on the outside of a turn moves at the pace plus the turn rate times half
+    the gap; a brisk side-by-side pair turns gently so that it stays within the pace
+    range (plus the gentlest turn)."""
+    cfg = WorldConfig().follow
+    limit = cfg.speed[1] + cfg.min_turn_rate * cfg.side_by_side_gap / 2
+    fastest = 0.0
+    for seed in range(3):
+        world = World("follow", seed=seed)
+        world.state.robot.x, world.state.robot.y = 0.3, 0.3
+        scenario = world.scenario
+        while not world.done:
+            world.step(0.0, 0.0)
+            if scenario.formation == "side-by-side":
+                for p in scenario.pair:
+                    fastest = max(fastest, math.hypot(*p.goal_velocity))
+    assert 1.0 < fastest <= limit + 1e-6, f"a slot moved at {fastest:.2f} m/s"
+
+
 # --- approach --------------------------------------------------------------------------
 
 

@@ -3,7 +3,9 @@
 A virtual pair centre drives round random waypoints inside the room with a
 limited turn rate and acceleration, sometimes stopping; the two people track
 slots beside it (side by side) or in front of and behind it (in line), and the
-formation changes over the episode. One of the two is the target.
+formation changes over the episode. One of the two is the target. The two keep
+together: the pace slows for whoever falls behind their slot, and a side-by-side
+pair at a brisk pace turns gently, so neither has to jog to keep up.
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ class FollowConfig:
     accel: float = 0.5
     # How fast the pair turns (rad/s): curves of 0.4-1.5 m radius, no spins on the spot.
     turn_rate: float = 0.8
+    # ... but a side-by-side pair walking briskly turns more gently, down to this.
+    min_turn_rate: float = 0.25
     # Waypoints stay this far inside the walls, so the pair and a follower fit.
     waypoint_margin: float = 1.8
     # Each leg is at least this long.
@@ -57,6 +61,10 @@ class FollowConfig:
     # Centre distances: shoulder to shoulder with a little room; one step apart in line.
     side_by_side_gap: float = 0.75
     in_line_gap: float = 1.0
+    # Two people walking together wait for each other: one this far behind their slot
+    # slows the pair's pace, down to a stop at twice it. Without it a member held up by
+    # a leg, a bystander or the robot jogged after the pair at up to 1.8 m/s.
+    wait_lag: float = 0.3
     # The robot starts this far behind the pair, facing the way they face.
     robot_distance: tuple[float, float] = (1.5, 2.5)
     bystanders: BystanderConfig = field(default_factory=BystanderConfig)
@@ -66,8 +74,10 @@ class FollowConfig:
         _check_range("stop_duration", self.stop_duration)
         _check_range("formation_interval", self.formation_interval, 0.1)
         _check_range("robot_distance", self.robot_distance)
-        if self.accel <= 0 or self.turn_rate <= 0:
-            raise ValueError("accel and turn_rate must be positive")
+        if self.accel <= 0 or self.turn_rate <= 0 or self.wait_lag <= 0:
+            raise ValueError("accel, turn_rate and wait_lag must be positive")
+        if not 0 < self.min_turn_rate <= self.turn_rate:
+            raise ValueError(f"min_turn_rate must be in (0, turn_rate], got {self.min_turn_rate}")
         if not 0 <= self.stop_probability <= 1:
             raise ValueError(f"stop_probability must be in [0, 1], got {self.stop_probability}")
 
@@ -214,7 +224,14 @@ class FollowScenario(Scenario):
             to = (self.waypoint[0] - self.centre[0], self.waypoint[1] - self.centre[1])
             dist = math.hypot(*to)
             error = math.remainder(math.atan2(to[1], to[0]) - self.heading, 2 * math.pi)
-            turn = max(-cfg.turn_rate * dt, min(cfg.turn_rate * dt, error))
+            # Side by side, the one on the outside of a turn walks faster than the pair:
+            # turn no faster than keeps them within the brisk end of the pace range
+            # (slowing, below, for the sharp turns).
+            rate = cfg.turn_rate
+            if self.formation == "side-by-side":
+                spare = cfg.speed[1] - self.speed
+                rate = max(cfg.min_turn_rate, min(rate, spare / (cfg.side_by_side_gap / 2)))
+            turn = max(-rate * dt, min(rate * dt, error))
             self.heading += turn
             # Slow for sharp turns, as people do, and before a wall ahead.
             target_speed = max(cfg.speed[0], self.leg_speed * max(0.3, math.cos(error)))
@@ -226,12 +243,23 @@ class FollowScenario(Scenario):
                     self.stop_left = uniform(rng, cfg.stop_duration)
                 self.waypoint = self._next_waypoint(rng)
                 self.leg_speed = uniform(rng, cfg.speed)
+            target_speed *= self._wait_factor()
         dv = max(-cfg.accel * dt, min(cfg.accel * dt, target_speed - self.speed))
         self.speed = max(0.0, self.speed + dv)
         x = self.centre[0] + self.speed * dt * math.cos(self.heading)
         y = self.centre[1] + self.speed * dt * math.sin(self.heading)
         hard = _HARD_MARGIN
         self.centre = (min(max(x, hard), self.width - hard), min(max(y, hard), self.depth - hard))
+
+    def _wait_factor(self) -> float:
+        """1 while both keep up; falling to 0 as the one further behind their slot
+        (along the way the pair walks) drops from `wait_lag` to twice it behind."""
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        lag = max(
+            (slot[0] - p.x) * c + (slot[1] - p.y) * s
+            for p, slot in zip(self.pair, self.slots, strict=True)
+        )
+        return min(1.0, max(0.0, 2.0 - lag / self.cfg.wait_lag))
 
     def _room_ahead(self) -> float:
         """How far the centre can go along its heading before the hard margin."""
