@@ -173,28 +173,28 @@ def test_follow_pair_walks_together_at_a_walking_pace() -> None:
     assert formations == {"side-by-side", "line"}
 
 
-def test_follow_pair_waits_for_a_member_held_back() -> None:
-    """Whoever falls behind their slot slows the pair's pace, down to a stop: two people
-    walking together do not leave one behind to jog after them."""
+def test_follow_pair_slows_to_a_stroll_for_a_member_held_back() -> None:
+    """Whoever falls behind their slot slows the pair's pace to a stroll: two people
+    walking together do not leave one behind to jog after them, nor stop for good."""
     world = World("follow", seed=3)
     scenario = world.scenario
+    stroll = scenario.cfg.speed[0]
     world.state.robot.x, world.state.robot.y = 0.3, 0.3
-    while scenario.speed < 0.3 and not world.done:
+    while scenario.speed < 0.6 and not world.done:
         world.step(0.0, 0.0)
+    assert scenario.speed >= 0.6, "the pair never walked briskly"
     held = scenario.pair[1]
+    start = scenario.centre
     speeds = []
-    for _ in range(60):  # 6 s, held on the spot (by a crowd, say)
+    for _ in range(50):  # 5 s, held on the spot (by a crowd, say)
         x, y = held.x, held.y
         world.step(0.0, 0.0)
         held.x, held.y, held.vx, held.vy = x, y, 0.0, 0.0
-        speeds.append(scenario.speed)
-    lag = math.dist((held.x, held.y), scenario.slots[1])
-    assert speeds[-1] < 0.02, f"the pair walked on at {speeds[-1]:.2f} m/s"
-    assert lag < 2 * scenario.cfg.wait_lag + 0.15
-    # Let go, they walk on together.
-    for _ in range(100):
-        world.step(0.0, 0.0)
-    assert scenario.speed > 0.0 or scenario.stop_left > 0
+        if scenario.stop_left <= 0:
+            speeds.append(scenario.speed)
+    assert speeds[-1] == pytest.approx(stroll), f"the pair walked on at {speeds[-1]:.2f} m/s"
+    assert min(speeds) >= stroll - 1e-9, "the pair stopped dead for a member held back"
+    assert math.dist(start, scenario.centre) > stroll * 2.0
 
 
 def test_follow_side_by_side_turns_keep_the_outer_walker_at_a_walking_pace() -> None:

@@ -4,8 +4,8 @@ A virtual pair centre drives round random waypoints inside the room with a
 limited turn rate and acceleration, sometimes stopping; the two people track
 slots beside it (side by side) or in front of and behind it (in line), and the
 formation changes over the episode. One of the two is the target. The two keep
-together: the pace slows for whoever falls behind their slot, and a side-by-side
-pair at a brisk pace turns gently, so neither has to jog to keep up.
+together: the pace slows to a stroll for whoever falls behind their slot, and a
+side-by-side pair at a brisk pace turns gently, so neither has to jog to keep up.
 """
 
 from __future__ import annotations
@@ -62,8 +62,8 @@ class FollowConfig:
     side_by_side_gap: float = 0.75
     in_line_gap: float = 1.0
     # Two people walking together wait for each other: one this far behind their slot
-    # slows the pair's pace, down to a stop at twice it. Without it a member held up by
-    # a leg, a bystander or the robot jogged after the pair at up to 1.8 m/s.
+    # slows the pair's pace, down to a stroll (speed[0]) at twice it. Without it a member
+    # held up by a leg, a bystander or the robot jogged after the pair at up to 1.8 m/s.
     wait_lag: float = 0.3
     # The robot starts this far behind the pair, facing the way they face.
     robot_distance: tuple[float, float] = (1.5, 2.5)
@@ -243,7 +243,10 @@ class FollowScenario(Scenario):
                     self.stop_left = uniform(rng, cfg.stop_duration)
                 self.waypoint = self._next_waypoint(rng)
                 self.leg_speed = uniform(rng, cfg.speed)
-            target_speed *= self._wait_factor()
+            # Down to a stroll, not to a stop: a member kept from their slot (by the robot
+            # standing where the pair turns back to, say) would otherwise hold the pair
+            # there for good, each waiting for the other.
+            target_speed = max(cfg.speed[0], target_speed * self._wait_factor())
         dv = max(-cfg.accel * dt, min(cfg.accel * dt, target_speed - self.speed))
         self.speed = max(0.0, self.speed + dv)
         x = self.centre[0] + self.speed * dt * math.cos(self.heading)
@@ -253,7 +256,8 @@ class FollowScenario(Scenario):
 
     def _wait_factor(self) -> float:
         """1 while both keep up; falling to 0 as the one further behind their slot
-        (along the way the pair walks) drops from `wait_lag` to twice it behind."""
+        (along the way the pair walks) drops from `wait_lag` to twice it behind. The
+        pace it scales is floored at a stroll (see `_drive`)."""
         c, s = math.cos(self.heading), math.sin(self.heading)
         lag = max(
             (slot[0] - p.x) * c + (slot[1] - p.y) * s
