@@ -32,7 +32,7 @@ from evaluation.expert_quality import (
 )
 from services.sim.expert import PilotConfig
 from services.sim.state import TASKS, Task
-from telesocial.config import from_dict, to_dict, with_overrides
+from telesocial.config import from_dict, with_overrides
 
 #: Per-seed summary figures that are counts: pooled as sums, not as ranges.
 COUNTS = ("episodes", "steps", "collisions", "furniture_contacts", "episodes_out_over_2s")
@@ -57,9 +57,9 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def _one_seed(args: tuple[Sequence[Task], int, int, dict[str, Any]]) -> dict[str, Any]:
+def _one_seed(args: tuple[Sequence[Task], int, int, PilotConfig]) -> dict[str, Any]:
     tasks, episodes, seed, config = args
-    return evaluate(tasks, episodes, seed, from_dict(PilotConfig, config), progress=False)
+    return evaluate(tasks, episodes, seed, config, progress=False)
 
 
 def pool(tasks: Sequence[Task], reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -116,12 +116,11 @@ def text(tasks: Sequence[Task], pooled: dict[str, Any], episodes: int) -> str:
         if task == "follow":
             bad = p["episodes_out_over_2s"]
             total = n * episodes
-            lines.append(
-                f"  episodes out of range > 2 s: {len(bad)} of {total} "
-                f"({100 * len(bad) / max(1, total):.2f}%)"
-                + (": " + " ".join(f"{b['seed']}:{b['episode']} ({b['s']} s)" for b in bad))
-                * bool(bad)
-            )
+            line = f"  episodes out of range > 2 s: {len(bad)} of {total}"
+            line += f" ({100 * len(bad) / max(1, total):.2f}%)"
+            if bad:
+                line += ": " + " ".join(f"{b['seed']}:{b['episode']} ({b['s']} s)" for b in bad)
+            lines.append(line)
     return "\n".join(lines)
 
 
@@ -141,7 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(err))
     if args.episodes < 1 or args.jobs < 1:
         parser.error("--episodes and --jobs must be at least 1")
-    config = to_dict(with_overrides(from_dict(PilotConfig, {}), parse_overrides(args.set)))
+    config = with_overrides(from_dict(PilotConfig, {}), parse_overrides(args.set))
     tasks: list[Task] = list(TASKS) if args.task == "all" else [args.task]
     started = time.perf_counter()
     reports: list[dict[str, Any]] = []
