@@ -48,3 +48,13 @@ def test_boxed_in_is_none_and_far_discs_do_not_count() -> None:
     assert clear_heading((0.0, 0.0), 0.0, ring, 2.0) is None
     far = Keepout(5.0, 0.0, 0.5, 0.4)
     assert clear_heading((0.0, 0.0), 0.0, [far], 2.0) == (0.0, 0)
+
+
+def test_a_dearer_switch_holds_the_side_against_a_smaller_turn() -> None:
+    disc = Keepout(1.5, -0.3, 0.5, 0.4)  # right of the way: the left is 25° less turn
+    assert clear_heading((0.0, 0.0), 0.0, [disc], 2.0)[1] == 1
+    # Last time it went right: the usual switch cost does not hold it there...
+    assert clear_heading((0.0, 0.0), 0.0, [disc], 2.0, side=-1)[1] == 1
+    # ...a dearer one does (the follower's, for the inside of the pair's turn).
+    heading, side = clear_heading((0.0, 0.0), 0.0, [disc], 2.0, side=-1, switch_cost=1.0)
+    assert side == -1 and _deg(heading) <= -30.0

@@ -12,6 +12,7 @@ import pytest
 from evaluation.expert_quality import run_episode, summarise
 from services.sim.expert import WIZARD_ACTIONS, ExpertPilot, PilotConfig
 from services.sim.expert.control import PoseController
+from services.sim.expert.follow import FollowBehaviour
 from services.sim.expert.geometry import (
     OSpace,
     RingRules,
@@ -23,6 +24,7 @@ from services.sim.expert.geometry import (
     ring_radius_at,
 )
 from services.sim.expert.human import JoystickHand
+from services.sim.expert.navigator import Navigator, View
 from services.sim.state import Group, Person, RobotState, WorldState, wrap_angle
 from services.sim.world import RobotLimits, advance_robot
 from telesocial.config import ConfigError, from_dict, with_overrides
@@ -387,3 +389,38 @@ def test_approach_legs_run_in_order() -> None:
             legs.append(pilot.leg)
     assert legs[:3] == ["go", "wait", "return"]
     assert pilot.leg in ("return", "done")
+
+
+# --- following past furniture -----------------------------------------------
+
+
+def _pass_side(cfg: PilotConfig, pair_vy: float) -> tuple[int, float]:
+    """The side (+1 left, -1 right) the follower goes round a leg on, and its command's
+    speed, with the pair 1.6 m ahead walking on (and to the right for `pair_vy` < 0),
+    and a leg 1 m ahead, a little right of the line to them."""
+    robot = RobotState(x=3.0, y=5.0, theta=0.0)
+    pair = [
+        Person(id=0, x=4.6, y=5.25, vx=0.6, vy=pair_vy, role="target", group=0),
+        Person(id=1, x=4.6, y=4.75, vx=0.6, vy=pair_vy, role="member", group=0),
+    ]
+    group = Group(id=0, cx=4.6, cy=5.0, radius=0.25, formation="side-by-side", members=[0, 1])
+    state = WorldState(t=0.0, robot=robot, people=pair, groups=[group], target_id=0, task="follow")
+    follow = FollowBehaviour(cfg)
+    follow.reset(state)
+    for _ in range(20):  # the pilot has watched them walk for a while
+        follow.intent(state, View.of(state, cfg), Navigator(cfg))
+    state.clutter = [(4.0, 4.65)]  # ...when the leg comes within its detour horizon
+    intent = follow.intent(state, View.of(state, cfg), Navigator(cfg))
+    return follow._side, intent.command[0]
+
+
+def test_follower_goes_round_a_leg_on_the_inside_of_the_pairs_turn() -> None:
+    cfg = PilotConfig()
+    # Walking straight on, the smaller turn passes the leg on its left...
+    assert _pass_side(cfg, 0.0)[0] == 1
+    # ...but with the pair turning right, that would put the leg between them a second
+    # on: it goes round on the right, and drives on rather than backing away.
+    side, v = _pass_side(cfg, -0.8)
+    assert side == -1 and v > 0.0
+    # Judged by where the line of sight points now (the older pilot), it took the left.
+    assert _pass_side(PilotConfig(detour_side_lookahead=0.0), -0.8)[0] == 1

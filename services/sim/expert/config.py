@@ -149,6 +149,18 @@ class PilotConfig:
     #: range > 2 s, against 5 at 3.0 m, 2 at 4.0 m and 13 at 2.0 m.
     detour_look_limit: float = math.radians(20.0)
     detour_patience: float = 3.5
+    #: Which side the follower goes round a leg (or someone standing) on is judged by how
+    #: far the line of sight to the pair turns over this look-ahead (s): going round on
+    #: the outside of their turn brings the leg between the robot and them a second later,
+    #: as in the follow episodes out of range for more than 2 s at 7792d3a (23 of 6400 on
+    #: seeds 0-127; 7 with it). 0 judges by where the line of sight points now.
+    detour_side_lookahead: float = 1.5
+    #: The least turn of the line of sight over the look-ahead for its inside to count.
+    detour_side_turn: float = math.radians(10.0)
+    #: Going round on the outside of their turn costs as much as this much more turn. A
+    #: turn off them to the inside is not put off (by backing away) while it is no more
+    #: than the line of sight's turn plus `detour_look_limit`: the camera is going there.
+    detour_inside_cost: float = math.radians(60.0)
     #: The front camera's field of view, which the follower keeps the pair in (RGB-D, 58°).
     camera_fov: float = math.radians(58.0)
     #: Closest the follower comes to either of the pair (centre to centre): with one
@@ -236,6 +248,10 @@ class PilotConfig:
             < self.wizard_duration_min
             <= self.wizard_duration_max,
             "candidate_step > 0": self.candidate_step > 0,
+            "detour_side_lookahead, detour_side_turn, detour_inside_cost >= 0": min(
+                self.detour_side_lookahead, self.detour_side_turn, self.detour_inside_cost
+            )
+            >= 0,
         }
         failed = [name for name, ok in checks.items() if not ok]
         if failed:

@@ -7,7 +7,7 @@ import math
 from services.sim.expert.behaviour import Behaviour, group_members, other_keepouts
 from services.sim.expert.control import Pose, clip, cone_gate, social_speed_cap
 from services.sim.expert.geometry import OSpace, ring_radius_at
-from services.sim.expert.heading import Keepout, clear_heading
+from services.sim.expert.heading import SIDE_SWITCH_COST, Keepout, clear_heading
 from services.sim.expert.navigator import Intent, Navigator, View
 from services.sim.state import Person, WorldState, wrap_angle
 
@@ -65,10 +65,16 @@ class FollowBehaviour(Behaviour):
         goal: Pose = (cx - self.desired * ux, cy - self.desired * uy, math.atan2(uy, ux))
         look, look_rate = self._look_at(state, view, pair, ux, uy)
         keepouts = other_keepouts(state, view, {p.id for p in pair}, cfg)
+        # How far the line of sight will turn, and so which side is the inside of their turn.
+        turn = look_rate * cfg.detour_side_lookahead
+        inside = 0 if abs(turn) < cfg.detour_side_turn else (1 if turn > 0.0 else -1)
         # What matters is the line of sight to the pair, not to the spot short of them.
-        steer = self._clear_steer(view, keepouts, look, rho)
+        steer = self._clear_steer(view, keepouts, look, inside, rho)
         command = self._pursue(view, pair, rho, ux, uy, theta, steer, look_rate)
-        if abs(wrap_angle(steer - look)) > cfg.detour_look_limit and rho < cfg.detour_patience:
+        off = wrap_angle(steer - look)
+        # A turn off them to the inside of their turn turns where the camera must go next.
+        leads = inside != 0 and off * inside > 0.0 and abs(off) <= abs(turn) + cfg.detour_look_limit
+        if abs(off) > cfg.detour_look_limit and not leads and rho < cfg.detour_patience:
             # Going round from this close would lose sight of them: back away, facing them,
             # until going round takes a smaller turn off them (or they are far enough
             # that it must go round anyway).
@@ -76,17 +82,27 @@ class FollowBehaviour(Behaviour):
             command = (cfg.v_min * cone_gate(wrap_angle(look - theta), cfg.drive_cone), omega)
         return Intent(goal=goal, command=command)
 
-    def _clear_steer(self, view: View, keepouts: list[Keepout], look: float, rho: float) -> float:
+    def _clear_steer(
+        self, view: View, keepouts: list[Keepout], look: float, inside: int, rho: float
+    ) -> float:
         """`look`, or the heading nearest it that keeps clear of furniture and of people
         standing (heading.py); straight away from the nearest keep-out when boxed in.
         Where keeping the soft clearance would turn the pair out of sight, it passes
-        closer (at the hard clearance) if that keeps them in sight."""
+        closer (at the hard clearance) if that keeps them in sight. `inside` (+1 left,
+        -1 right, 0 neither) is the side the line of sight to them is turning to."""
+        cfg = self.cfg
         here = view.pose[:2]
-        horizon = min(self.cfg.detour_horizon, max(rho, MIN_HORIZON))
-        found = clear_heading(here, look, keepouts, horizon, self._side)
-        if found is not None and abs(wrap_angle(found[0] - look)) > self.cfg.detour_look_limit:
-            tight = clear_heading(here, look, keepouts, horizon, self._side, soft_cost=0.0)
-            if tight is not None and abs(wrap_angle(tight[0] - look)) <= self.cfg.detour_look_limit:
+        horizon = min(cfg.detour_horizon, max(rho, MIN_HORIZON))
+        # Go round on the inside of the pair's turn: on the outside, the leg comes between
+        # the robot and them a second later.
+        side = inside or self._side
+        switch = cfg.detour_inside_cost if inside else SIDE_SWITCH_COST
+        found = clear_heading(here, look, keepouts, horizon, side, switch_cost=switch)
+        if found is not None and abs(wrap_angle(found[0] - look)) > cfg.detour_look_limit:
+            tight = clear_heading(
+                here, look, keepouts, horizon, side, soft_cost=0.0, switch_cost=switch
+            )
+            if tight is not None and abs(wrap_angle(tight[0] - look)) <= cfg.detour_look_limit:
                 found = tight
         if found is None:
             nearest = min(keepouts, key=lambda k: math.dist((k.x, k.y), here))

@@ -54,10 +54,11 @@ def clear_heading(
     horizon: float,
     side: int = 0,
     soft_cost: float = SOFT_COST,
+    switch_cost: float = SIDE_SWITCH_COST,
 ) -> tuple[float, int] | None:
     """(heading, side) nearest `wanted` whose segment of length `horizon` from `here`
     respects every keep-out; side is +1 left of `wanted`, -1 right, 0 straight on.
-    `side` is the side chosen last time (switching costs SIDE_SWITCH_COST); passing
+    `side` is the side chosen last time (switching costs `switch_cost`); passing
     inside a soft clearance costs `soft_cost`. None when every heading is blocked."""
     # Only what the path could reach matters; mostly nothing is (and numpy is not needed).
     keepouts = [k for k in keepouts if math.dist((k.x, k.y), here) < horizon + k.soft]
@@ -81,7 +82,7 @@ def clear_heading(
     # Keeping `soft` (or, inside it, going no deeper) is better still.
     roomy = np.all(closest >= np.minimum(soft, d0) - 1e-9, axis=1)
     switched = (side != 0) & (_SIDES != 0) & (_SIDES != side)
-    cost = np.abs(_OFFSETS) + np.where(switched, SIDE_SWITCH_COST, 0.0)
+    cost = np.abs(_OFFSETS) + np.where(switched, switch_cost, 0.0)
     cost += np.where(roomy, 0.0, soft_cost)
     best = int(np.argmin(np.where(ok, cost, np.inf)))
     return float(headings[best]), int(_SIDES[best])
