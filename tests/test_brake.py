@@ -105,3 +105,23 @@ def test_touching_a_leg_is_counted() -> None:
     reach = RobotState(x=0, y=0, theta=0).radius + CLUTTER_RADIUS
     assert touches_furniture(_state([(5.0 + reach - 0.01, 5.0)]))
     assert not touches_furniture(_state([(5.0 + reach + 0.01, 5.0)]))
+
+
+def test_someone_crossing_close_in_front_is_braked_for() -> None:
+    # Follow seed 249, episode 42: a bystander 1 cm off the robot's front-left, walking
+    # on ahead of it (0.25 m/s along its heading) but across its front (0.5 m/s to its
+    # right). Credited with walking away ahead, the robot drove on at 0.14 m/s into them.
+    robot_radius, radius = 0.3, 0.25
+    bearing = math.atan2(0.22, 0.515)
+    d = robot_radius + radius + 0.01
+    walker = Person(
+        id=1, x=5.0 + d * math.cos(bearing), y=5.0 + d * math.sin(bearing), vx=0.25, vy=-0.5
+    )
+    state = _state([], [walker])
+    v = _brake(state, 0.14, omega=-0.18)
+    # What it may still drive at closes the gap no faster than they open it.
+    opening = walker.vx * math.cos(bearing) + walker.vy * math.sin(bearing)
+    assert v * math.cos(bearing) <= max(opening, 0.0) + 0.05
+    # Walking away straight ahead instead, the same gap is room to follow into.
+    ahead = Person(id=1, x=5.0 + d, y=5.0, vx=0.8, vy=0.0)
+    assert _brake(_state([], [ahead]), 0.14) == pytest.approx(0.14)

@@ -156,13 +156,16 @@ def brake_for_obstacles(
         free = free_along_arc(ahead, side, kappa, width)
         if free == math.inf:
             continue
-        along = sign * (c * ovx + s * ovy)  # > 0: moving away ahead of the robot
-        # Someone walking away ahead may stop at any moment, but needs room to: what they
-        # travel while stopping is room the robot has too. Someone coming closer eats it.
-        if along > 0.0:
-            free += along * along / (2.0 * cfg.person_decel)
+        # How fast they draw away from the robot (> 0), along the line between the two: not
+        # along the robot's heading, for someone crossing close in front walks on ahead of
+        # it and still closes the gap (follow seed 249, episode 42, walked into its side).
+        away = (dx * ovx + dy * ovy) / max(now, 1e-9)
+        # Someone drawing away may stop at any moment, but needs room to: what they travel
+        # while stopping is room the robot has too. Someone coming closer eats it.
+        if away > 0.0:
+            free += away * away / (2.0 * cfg.person_decel)
         else:
-            free += along * lag
+            free += away * lag
         limit = min(limit, _safe_speed(free, cfg, lag))
     wall = _wall_distance(x, y, sign * c, sign * s, room) - robot_radius - cfg.collision_margin
     limit = min(limit, _safe_speed(wall, cfg, lag))
