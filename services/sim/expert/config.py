@@ -153,7 +153,7 @@ class PilotConfig:
     #: far the line of sight to the pair turns over this look-ahead (s): going round on
     #: the outside of their turn brings the leg between the robot and them a second later,
     #: as in the follow episodes out of range for more than 2 s at 7792d3a (23 of 6400 on
-    #: seeds 0-127; 7 with it). 0 judges by where the line of sight points now.
+    #: seeds 0-127; 8 with it, at 5b50192). 0 judges by where the line of sight points now.
     detour_side_lookahead: float = 1.5
     #: The least turn of the line of sight over the look-ahead for its inside to count.
     detour_side_turn: float = math.radians(10.0)
