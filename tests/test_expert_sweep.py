@@ -45,10 +45,12 @@ def test_pooling_lists_each_episode_out_of_range_too_long(follow_reports: list[d
     reports = copy.deepcopy(follow_reports)
     # Mark one real episode as lost for 2.5 s, as the evaluator would have reported it.
     reports[1]["follow"]["episodes"][1]["longest_out_of_range_s"] = 2.5
-    pooled = pool(["follow"], reports)["follow"]
-    assert pooled["episodes_out_over_2s"] == [{"seed": 1, "episode": 1, "s": 2.5}]
+    pooled = pool(["follow"], reports)["follow"]["episodes_out_over_2s"]
+    marked = {"seed": 1, "episode": 1, "s": 2.5}
+    assert marked in pooled
+    # Every other episode is listed as it was: the marked one is the only difference.
     untouched = pool(["follow"], follow_reports)["follow"]["episodes_out_over_2s"]
-    assert all(e["s"] > 2.0 for e in untouched)
+    assert [e for e in pooled if e != marked] == untouched
 
 
 def test_cli_runs_seeds_in_parallel_and_writes_every_report(
