@@ -4,6 +4,7 @@ from schemas.codec import decode, encode, json_schema, type_for, validate
 from schemas.errors import SchemaError
 from schemas.messages import (
     MESSAGE_TYPES,
+    Clock,
     Detection,
     Detections,
     EStop,
@@ -27,6 +28,7 @@ from schemas.topics import TOPICS, Qos, Topic, key, topic
 __all__ = [
     "MESSAGE_TYPES",
     "TOPICS",
+    "Clock",
     "Detection",
     "Detections",
     "EStop",

@@ -91,17 +91,47 @@ class TargetSelection(Message):
     """The pilot's choice of primary interaction target: a track id or a point.
 
     A point is in the header's frame. Both absent clears the selection.
+
+    `pilot/target` is a state topic: the pilot republishes its current choice
+    with the chosen person's current position (a *refresh*), so that a
+    perception that starts, restarts or reconnects late learns the target now,
+    not where the person stood when they were chosen. `chosen_at` is the stamp
+    of the choice a message belongs to: a refresh repeats it, and a tracker
+    that has already taken that choice ignores the refresh (so a refresh never
+    moves the target it keeps). None: a choice made at the header's stamp.
     """
 
     header: Header
     track_id: Count | None = None
     x: Finite | None = None
     y: Finite | None = None
+    chosen_at: NonNegative | None = None
+
+    @property
+    def choice(self) -> float:
+        """Which choice of the pilot this message states (its stamp)."""
+        return self.header.stamp if self.chosen_at is None else self.chosen_at
 
     def __post_init__(self) -> None:
         # msgspec runs this on decode and validation too: a half point is refused.
         if (self.x is None) != (self.y is None):
             raise ValueError("a target point needs both x and y")
+
+
+class Clock(Message):
+    """The stack's time base, published by the simulator every tick (ROS's `/clock`).
+
+    The header stamp is the sim time; every service of a simulated stack stamps
+    its messages with it (telesocial/clock.py). `speed` (sim seconds per wall
+    second) and `period` (sim seconds per tick) tell a service how fast that
+    time runs; `paused` tells a stopped clock from a dead one.
+    """
+
+    header: Header
+    #: Bounded away from 0: a clock that ran slower than this would be stopped.
+    speed: Annotated[float, msgspec.Meta(ge=1e-3, le=1e6)] = 1.0
+    period: Annotated[float, msgspec.Meta(ge=1e-3, le=60.0)] = 0.1
+    paused: bool = False
 
 
 class Track(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -245,5 +275,6 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         TrialEvent,
         Feedback,
         SimTruth,
+        Clock,
     )
 }

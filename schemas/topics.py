@@ -2,6 +2,15 @@
 
 Keys here are relative; `key(robot, name)` puts them under a robot prefix so
 several robots can share one Zenoh network.
+
+Two kinds of topic. A *stream* (sensors, tracks, commands) is only worth its
+newest messages while they are fresh. A *state* (the pilot's target, the
+active policy, the e-stop state, the clock) holds until it is published
+again, so a subscriber that starts, restarts or reconnects after the publish
+must still get it: the Node publishes state topics through a Zenoh advanced
+publisher that caches the last sample and announces itself, and subscribes
+to them with an advanced subscriber that asks every publisher's cache, also
+of publishers that appear later (a router restart included).
 """
 
 from __future__ import annotations
@@ -11,6 +20,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from schemas.messages import (
+    Clock,
     Detections,
     EStop,
     Feedback,
@@ -29,6 +39,7 @@ DEFAULT_ROBOT = "robot"
 ROBOT_ENV = "TELESOCIAL_ROBOT"
 
 Priority = Literal["real_time", "interactive_high", "data", "background"]
+Kind = Literal["stream", "state"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +66,12 @@ class Topic:
     qos: Qos
     rate: str
     doc: str
+    #: "state": the last message holds until the next, and late joiners get it.
+    kind: Kind = "stream"
+
+    @property
+    def is_state(self) -> bool:
+        return self.kind == "state"
 
 
 TOPICS: dict[str, Topic] = {
@@ -64,17 +81,39 @@ TOPICS: dict[str, Topic] = {
         Topic("sensors/rgbd", Detections, SENSOR, "10 Hz", "RGB-D people detections"),
         Topic("base/odom", Odometry, SENSOR, "10-50 Hz", "odometry of the base"),
         Topic("pilot/cmd_vel", Twist, COMMAND, "10 Hz when piloting", "pilot teleop; the labels"),
-        Topic("pilot/target", TargetSelection, CONTROL, "on change", "primary target choice"),
+        Topic(
+            "pilot/target",
+            TargetSelection,
+            CONTROL,
+            "on change + each tick",
+            "primary target choice, refreshed with where the person is now",
+            kind="state",
+        ),
         Topic("perception/tracks", Tracks, SENSOR, "per sensor frame", "tracked people"),
         Topic("policy/cmd_vel", Twist, COMMAND, "per tracks msg", "active policy's command"),
         Topic("policy/shadow/cmd_vel", Twist, SENSOR, "per tracks msg", "shadow policy"),
-        Topic("policy/status", PolicyStatus, STATUS, "1 Hz + on change", "policy service"),
+        Topic(
+            "policy/status",
+            PolicyStatus,
+            STATUS,
+            "1 Hz + on change",
+            "the active policy",
+            kind="state",
+        ),
         Topic("safety/estop", EStop, COMMAND, "on event", "engage the e-stop latch"),
         Topic("base/cmd_vel", Twist, COMMAND, "20 Hz, never silent", "what the base executes"),
-        Topic("safety/status", SafetyStatus, STATUS, "5 Hz + on change", "limiter state"),
+        Topic(
+            "safety/status",
+            SafetyStatus,
+            STATUS,
+            "5 Hz + on change",
+            "limiter and e-stop state",
+            kind="state",
+        ),
         Topic("trial/event", TrialEvent, CONTROL, "on event", "trial annotations"),
         Topic("trial/feedback", Feedback, CONTROL, "on press/release", "visitor's button"),
         Topic("sim/truth", SimTruth, SENSOR, "10 Hz", "simulation ground truth"),
+        Topic("clock", Clock, SENSOR, "each sim tick", "sim time for every service", kind="state"),
     )
 }
 
@@ -83,6 +122,11 @@ QUERYABLES = ("policy/control", "recorder/control", "safety/control", "sim/contr
 ALIVE = "alive"
 #: Every node answers its counters here (runtime-internal, not a published topic).
 NODE_STATS = "node/{service}/stats"
+
+
+def state_topics() -> tuple[str, ...]:
+    """The names of the state topics, in table order."""
+    return tuple(name for name, t in TOPICS.items() if t.is_state)
 
 
 def default_robot() -> str:

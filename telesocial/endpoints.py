@@ -5,6 +5,13 @@ copies the sample into a bounded Inbox; decoding and the user's handler run on
 a worker thread of that endpoint. Zenoh runs every callback of a session on a
 few shared threads, so a handler that took 100 ms there would delay every
 other subscriber of the process.
+
+State topics (schemas/topics.py) go through Zenoh's advanced publisher and
+subscriber (zenoh-ext): the publisher caches its last sample and announces
+itself; the subscriber asks the caches of the publishers there when it is
+declared, and of every publisher it detects later, so a late or restarted
+subscriber, a restarted publisher and a restarted router all end with the
+current state. Streams use the plain ones: a stale sensor frame is worth nothing.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 import zenoh
+import zenoh.ext
 
 from schemas.codec import decode, encode
 from schemas.errors import SchemaError
@@ -98,17 +106,28 @@ class Publisher(Generic[M]):
     def __init__(self, session: zenoh.Session, full_key: str, spec: Topic) -> None:
         self.key = full_key
         self.type: type[M] = spec.type  # type: ignore[assignment]
-        self._zenoh = session.declare_publisher(
-            full_key,
-            encoding=encoding_for(spec.type),
-            priority=_PRIORITY[spec.qos.priority],
-            express=spec.qos.express,
-            congestion_control=(
+        qos: dict[str, Any] = {
+            "encoding": encoding_for(spec.type),
+            "priority": _PRIORITY[spec.qos.priority],
+            "express": spec.qos.express,
+            "congestion_control": (
                 zenoh.CongestionControl.BLOCK
                 if spec.qos.block_when_congested
                 else zenoh.CongestionControl.DROP
             ),
-        )
+        }
+        self._zenoh: Any
+        if spec.is_state:
+            # The last sample, for subscribers that come (or come back) later.
+            self._zenoh = zenoh.ext.declare_advanced_publisher(
+                session,
+                full_key,
+                cache=zenoh.ext.CacheConfig(max_samples=1),
+                publisher_detection=True,
+                **qos,
+            )
+        else:
+            self._zenoh = session.declare_publisher(full_key, **qos)
         self._lock = threading.Lock()
         self.seq = 0
         self.sent = 0
@@ -236,13 +255,24 @@ class Subscription(_Worker[RawSample], Generic[M]):
         handler: Callable[[M], object] | None,
         capacity: int,
         stop: threading.Event,
+        *,
+        state: bool = False,
     ) -> None:
         self.key = full_key
         self.type = message_type
         self._handler = handler
         self._warn_reject = _RateLimitedLog()
         super().__init__(capacity, stop, threaded=handler is not None)
-        self._zenoh = session.declare_subscriber(full_key, lambda s: self.inbox.put(_raw(s)))
+        if state:
+            # The publishers' cached last sample now, and that of any publisher seen later.
+            self._zenoh = zenoh.ext.declare_advanced_subscriber(
+                session,
+                full_key,
+                lambda s: self.inbox.put(_raw(s)),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            )
+        else:
+            self._zenoh = session.declare_subscriber(full_key, lambda s: self.inbox.put(_raw(s)))
 
     def _decode(self, raw: RawSample) -> M | None:
         schema = _schema_of(raw.encoding)

@@ -22,6 +22,7 @@ import zenoh
 
 from schemas.messages import Header, Message
 from schemas.topics import ALIVE, NODE_STATS, key, relative, topic
+from telesocial.clock import StackClock
 from telesocial.endpoints import (
     LivelinessWatch,
     Publisher,
@@ -60,18 +61,23 @@ class Node:
         open_timeout: float | None = None,
         handle_signals: bool = True,
         announce: bool = True,
+        ready_later: bool = False,
     ) -> None:
         if not service or "/" in service or "*" in service:
             raise ValueError(f"service name {service!r} must be one key chunk")
         self.service = service
         self.args = args or ZenohArgs()
         self.robot = self.args.robot
+        #: The stack's time base: every stamp this node writes (`header`) comes from it.
+        self.clock = StackClock(self.args.clock)
         self._stop = threading.Event()
         self._started = time.monotonic()
         self._open_timeout = open_timeout
         self._handle_signals = handle_signals
         #: Services announce themselves; CLI tools (top, echo) stay invisible.
         self._announce = announce
+        #: Announce on `ready()`, not on open: the token then means "serving", not "loading".
+        self._ready_later = ready_later
         self._previous_handlers: dict[int, Any] = {}
         self._session: zenoh.Session | None = None
         self._token: zenoh.LivelinessToken | None = None
@@ -92,16 +98,23 @@ class Node:
         self.close()
 
     def open(self) -> Node:
-        """Install signal handlers, open the session (retrying), declare liveliness."""
+        """Install signal handlers, open the session (retrying), declare liveliness.
+
+        Opening an open node does nothing (a `with` on a node opened already is fine).
+        """
+        if self._session is not None:
+            return self
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for signum in (signal.SIGINT, signal.SIGTERM):
                 self._previous_handlers[signum] = signal.signal(signum, self._on_signal)
         self._session = self._open_session()
+        if self.clock.mode != "wall":
+            # A state topic: the simulator's cached last tick arrives at once.
+            self.subscribe("clock", self.clock.on_clock, capacity=4)
         if self._announce:
-            self._token = self._session.liveliness().declare_token(
-                key(self.robot, f"{ALIVE}/{self.service}")
-            )
             self.queryable(NODE_STATS.format(service=self.service), lambda _request: self.stats())
+            if not self._ready_later:
+                self.ready()
         log.info(
             "%s up: mode %s, connect %s, robot %s",
             self.service,
@@ -110,6 +123,18 @@ class Node:
             self.robot,
         )
         return self
+
+    def ready(self) -> None:
+        """Declare the liveliness token `<robot>/alive/<service>`: this service is serving.
+
+        `service_main` calls it once `start` has wired everything (a policy loaded, a
+        tracker built), so a simulator that waits for the stack (`--wait-for`) waits
+        for services that can act, not for processes that are still importing.
+        """
+        if self._announce and self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                key(self.robot, f"{ALIVE}/{self.service}")
+            )
 
     def _open_session(self) -> zenoh.Session:
         """A client cannot open before its router is up; wait for it, interruptibly."""
@@ -193,8 +218,8 @@ class Node:
         return key(self.robot, name)
 
     def header(self, frame: str = "base_link", stamp: float | None = None) -> Header:
-        """A header stamped now (wall clock) unless `stamp` is given; seq is the publisher's."""
-        return Header(stamp=time.time() if stamp is None else stamp, frame=frame)
+        """A header stamped now (the stack clock) unless `stamp` is given; seq: the publisher."""
+        return Header(stamp=self.clock.now() if stamp is None else stamp, frame=frame)
 
     def publisher(self, name: str) -> Publisher[Any]:
         """The (one) publisher of a topic in the table, declared on first use."""
@@ -218,7 +243,15 @@ class Node:
         queue; when it is full the oldest message is dropped and counted.
         """
         spec = topic(name)
-        sub = Subscription(self.session, self.key(name), spec.type, handler, capacity, self._stop)
+        sub = Subscription(
+            self.session,
+            self.key(name),
+            spec.type,
+            handler,
+            capacity,
+            self._stop,
+            state=spec.is_state,
+        )
         self._subscriptions.append(sub)
         return sub
 

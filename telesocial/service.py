@@ -45,7 +45,7 @@ def service_main(
         args = zenoh_args(ns)
     except ValueError as exc:
         parser.error(str(exc))
-    node = Node(name, args)
+    node = Node(name, args, ready_later=True)
     try:
         node.open()
     except ConnectionError as exc:
@@ -55,6 +55,7 @@ def service_main(
         return 1
     try:
         start(node, ns)
+        node.ready()
         node.run()
     except Exception:
         log.exception("%s failed", name)

@@ -18,6 +18,7 @@ from typing import Literal
 import zenoh
 
 from schemas.topics import default_robot, validate_robot
+from telesocial.clock import CLOCK_ENV, CLOCK_MODES, ClockMode, default_clock_mode
 
 CONNECT_ENV = "TELESOCIAL_CONNECT"
 MODE_ENV = "TELESOCIAL_MODE"
@@ -46,10 +47,14 @@ class ZenohArgs:
     #: Off by default: a robot lab network is shared, and a stray peer
     #: discovered by multicast could publish commands.
     multicast_scouting: bool = False
+    #: The time base of the stamps this node writes (telesocial/clock.py).
+    clock: ClockMode = field(default_factory=default_clock_mode)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is not one of {', '.join(MODES)}")
+        if self.clock not in CLOCK_MODES:
+            raise ValueError(f"clock {self.clock!r} is not one of {', '.join(CLOCK_MODES)}")
         validate_robot(self.robot)
         for endpoint in [*self.connect, *self.listen]:
             if "/" not in endpoint:
@@ -66,6 +71,8 @@ class ZenohArgs:
         if self.listen:
             config.insert_json5("listen/endpoints", json.dumps(self.listen))
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        # Zenoh's advanced publisher (the state topics' cache) needs timestamped samples.
+        config.insert_json5("timestamping/enabled", json.dumps(True))
         return config
 
 
@@ -91,6 +98,13 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--multicast-scouting", action="store_true", help="discover peers by UDP multicast"
     )
+    group.add_argument(
+        "--clock",
+        choices=CLOCK_MODES,
+        default=None,
+        help=f"time base of stamps: sim (the simulator's clock topic), wall, or auto "
+        f"(sim once heard); default ${CLOCK_ENV} or auto",
+    )
 
 
 def zenoh_args(ns: argparse.Namespace) -> ZenohArgs:
@@ -102,6 +116,8 @@ def zenoh_args(ns: argparse.Namespace) -> ZenohArgs:
         "robot": ns.robot,
         "multicast_scouting": ns.multicast_scouting,
     }
+    if getattr(ns, "clock", None):
+        kwargs["clock"] = ns.clock
     if ns.connect:
         kwargs["connect"] = list(ns.connect)
     elif ns.config:

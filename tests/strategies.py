@@ -194,9 +194,9 @@ def _random_value(info: mi.Type, rng: random.Random) -> Any:
     if isinstance(info, mi.FloatType):
         low = max(info.ge if info.ge is not None else -1e6, -1e6)
         high = min(info.le if info.le is not None else 1e6, 1e6)
-        return rng.choice(
-            [low, high, 0.0, rng.uniform(low, high), round(rng.uniform(low, high), 2)]
-        )
+        zero = [0.0] if low <= 0.0 <= high else []  # a range away from 0 never holds it
+        rounded = min(max(round(rng.uniform(low, high), 2), low), high)
+        return rng.choice([low, high, *zero, rng.uniform(low, high), rounded])
     if isinstance(info, mi.IntType):
         low = info.ge if info.ge is not None else -1000
         high = info.le if info.le is not None else low + 100_000

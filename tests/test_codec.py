@@ -92,7 +92,7 @@ def test_type_for_knows_every_schema_name_and_lists_them_otherwise() -> None:
     for name, kind in MESSAGE_TYPES.items():
         assert type_for(name) is kind
         assert kind.schema_name == name == f"telesocial.{kind.__name__}"
-    with pytest.raises(SchemaError, match=r"known: telesocial\.Detections"):
+    with pytest.raises(SchemaError, match=r"known: telesocial\.Clock, telesocial\.Detections"):
         type_for("telesocial.Nope")
 
 

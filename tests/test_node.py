@@ -190,3 +190,32 @@ def test_service_names_and_topics_are_checked(zargs: ZenohArgs) -> None:
             node.publisher("no/such/topic")
         with pytest.raises(SchemaError):
             node.publisher("policy/cmd_vel").publish(node.header())  # type: ignore[arg-type]
+
+
+def test_a_state_topic_reaches_a_subscriber_that_comes_after_the_publish(zargs: ZenohArgs) -> None:
+    from schemas.messages import TargetSelection
+
+    with make_node("pilot", zargs) as pilot:
+        pilot.publish("pilot/target", TargetSelection(header=Header(stamp=3.0), x=1.0, y=2.0))
+        pilot.publish("policy/cmd_vel", twist(0.3))  # a stream: gone once sent
+        time.sleep(0.3)
+        with make_node("late", zargs) as late:
+            targets: list[TargetSelection] = []
+            commands: list[Twist] = []
+            late.subscribe("pilot/target", targets.append)
+            late.subscribe("policy/cmd_vel", commands.append)
+            assert wait_for(lambda: len(targets) == 1, timeout=3.0)
+            time.sleep(0.3)
+    assert (targets[0].x, targets[0].y, targets[0].header.stamp) == (1.0, 2.0, 3.0)
+    assert commands == []
+
+
+def test_a_service_announces_itself_when_ready_not_when_open(zargs: ZenohArgs) -> None:
+    seen: list[tuple[str, bool]] = []
+    with make_node("watcher", zargs, announce=False) as watcher:
+        watcher.watch_alive(lambda name, alive: seen.append((name, alive)))
+        with make_node("loader", zargs, ready_later=True) as loader:
+            time.sleep(0.4)
+            assert ("loader", True) not in seen  # still loading: not serving yet
+            loader.ready()
+            assert wait_for(lambda: ("loader", True) in seen, timeout=3.0)

@@ -11,6 +11,7 @@ import zenoh
 from schemas import topics as t
 from schemas.messages import (
     MESSAGE_TYPES,
+    Clock,
     Detections,
     EStop,
     Feedback,
@@ -42,7 +43,10 @@ DESIGN_TOPICS: dict[str, type[Message]] = {
     "trial/event": TrialEvent,
     "trial/feedback": Feedback,
     "sim/truth": SimTruth,
+    "clock": Clock,
 }
+#: DESIGN.md: the topics that carry state rather than a stream.
+DESIGN_STATE = {"pilot/target", "policy/status", "safety/status", "clock"}
 DESIGN_QUERYABLES = {"policy/control", "recorder/control", "safety/control", "sim/control"}
 #: DESIGN.md: "commands (`*/cmd_vel`, `safety/estop`) at priority REAL_TIME with express".
 COMMAND_PATTERNS = ("robot/*/cmd_vel", "robot/safety/estop")
@@ -79,13 +83,19 @@ def test_design_md_topics_table_matches_this_test() -> None:
     assert DESIGN_MD is not None
     text = DESIGN_MD.read_text()
     section = text.split("## Topics", 1)[1].split("\n## ", 1)[0]
-    rows = re.findall(r"^\| `([^`]+)` \| (\w+) \|", section, flags=re.MULTILINE)
-    assert {key: f"telesocial.{kind}" for key, kind in rows} == {
+    rows = re.findall(r"^\| `([^`]+)` \| (\w+) \| (\w+) \|", section, flags=re.MULTILINE)
+    assert {key: f"telesocial.{kind}" for key, kind, _ in rows} == {
         key: kind.schema_name for key, kind in DESIGN_TOPICS.items()
     }
+    assert {key for key, _, kind in rows if kind == "state"} == DESIGN_STATE
     queryables = re.search(r"Queryables[^:]*:(.*?)\.\s", section, flags=re.DOTALL)
     assert queryables is not None
     assert set(re.findall(r"`([^`]+)`", queryables.group(1))) == DESIGN_QUERYABLES
+
+
+def test_state_topics_are_the_designs() -> None:
+    assert set(t.state_topics()) == DESIGN_STATE
+    assert all(t.TOPICS[name].kind == "stream" for name in set(t.TOPICS) - DESIGN_STATE)
 
 
 def test_every_entry_is_consistent() -> None:
