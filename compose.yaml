@@ -17,6 +17,9 @@ x-telesocial-service: &service
   environment:
     TELESOCIAL_CONNECT: tcp/zenoh:7447
     TELESOCIAL_ROBOT: ${TELESOCIAL_ROBOT:-robot}
+    # One time base for the stack: the simulator's clock topic (telesocial/clock.py).
+    # A stack on a real robot, with no simulator, sets wall.
+    TELESOCIAL_CLOCK: sim
   depends_on: [zenoh]
   restart: unless-stopped
   networks: [telesocial]
@@ -38,7 +41,16 @@ services:
   # joystick back with a sim/control query {"op": "pilot", "commands": true}.
   sim:
     <<: *service
-    command: ["python", "-m", "services.sim", "--task", "group", "--pilot-target-only"]
+    # Its clock starts once the robot's services are serving, as a lockstep run's does.
+    command:
+      - python
+      - -m
+      - services.sim
+      - --task
+      - group
+      - --pilot-target-only
+      - --wait-for
+      - perception,policy,safety,recorder
 
   # People tracking: laser + RGB-D fusion with a Kalman filter per person, in the odom
   # frame; follows the pilot's pilot/target choice. perception/tracks per sensor frame.

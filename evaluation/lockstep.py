@@ -5,9 +5,10 @@ the channels and types a live recording of the same stack has (`sim/truth`
 included), so training and evaluation read either alike.
 
 Per tick, in the order the live data flow has:
-1. the simulated robot senses (laser, RGB-D, odometry) and the truth is taken;
+1. the clock (sim time, as the live sim publishes it for every service); the
+   simulated robot senses (laser, RGB-D, odometry) and the truth is taken;
 2. the expert pilot acts on the truth: `pilot/cmd_vel` (the demonstration
-   label) and, when it changes, `pilot/target`;
+   label) and `pilot/target` (a new choice, or the standing one refreshed);
 3. perception turns the sensor frame into `perception/tracks`;
 4. a policy, if one drives, acts on the tracks: `policy/cmd_vel`;
 5. safety picks and limits the command that the base executes: `base/cmd_vel`;
@@ -24,6 +25,7 @@ from typing import Protocol
 
 from schemas.mcap_io import McapWriter
 from schemas.messages import (
+    Clock,
     Detections,
     Header,
     Message,
@@ -227,7 +229,9 @@ class LockstepRunner:
         """One tick of the whole stack (see the module docstring)."""
         obs = self.sim.observe()
         stamp = obs.truth.header.stamp
+        clock = Clock(header=Header(stamp=stamp, frame="sim"), period=self.sim.world.config.dt)
         for topic, message in (
+            ("clock", clock),
             ("sim/truth", obs.truth),
             ("sensors/laser", obs.laser),
             ("sensors/rgbd", obs.rgbd),
@@ -236,8 +240,7 @@ class LockstepRunner:
             self._emit(topic, message)
         pilot_cmd, selection = self.sim.pilot_act()
         self._emit("pilot/cmd_vel", pilot_cmd)
-        if selection is not None:
-            self._emit("pilot/target", selection)
+        self._emit("pilot/target", selection)
         action = self.sim.last_action
         tracks = self.perception.perceive(
             PerceptionInputs(

@@ -17,6 +17,7 @@ from schemas.topics import TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]
 PER_STEP = (
+    "clock",
     "sim/truth",
     "sensors/laser",
     "sensors/rgbd",
@@ -24,6 +25,8 @@ PER_STEP = (
     "pilot/cmd_vel",
     "perception/tracks",
     "base/cmd_vel",
+    # A state, republished every tick: the standing choice where the person is now.
+    "pilot/target",
 )
 
 
@@ -45,7 +48,6 @@ def test_collect_writes_every_live_channel_once_per_step(tmp_path: Path) -> None
     schemas = {t["topic"]: t["schema"] for t in info["topics"].values()}
     for topic in PER_STEP:
         assert counts[topic] == steps, topic
-    assert counts["pilot/target"] >= 1
     assert counts["trial/event"] >= 2
     # Exactly the types a live recording has, channel by channel.
     for topic, schema in schemas.items():

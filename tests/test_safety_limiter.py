@@ -299,3 +299,58 @@ def test_lockstep_protocol_adapter_attributes_the_command() -> None:
     assert 0.0 < out.v <= 0.6 * DT + 1e-9
     lim.reset()
     assert lim.output == (0.0, 0.0)
+
+
+class _FakeNode:
+    """What SafetyService needs of a Node: its clock and publish."""
+
+    def __init__(self, clock) -> None:
+        self.clock = clock
+        self.sent: list[tuple[str, object]] = []
+
+    def publish(self, name: str, message: object) -> None:
+        self.sent.append((name, message))
+
+
+def test_in_sim_time_a_frozen_clock_stops_the_base_at_once() -> None:
+    """Freshness runs in sim time, which a dead simulator freezes: the wall-clock watchdog
+    on the clock itself is what stops the base then, with no ramp and no latch."""
+    from schemas.messages import Clock
+    from services.safety.__main__ import SafetyService
+    from telesocial.clock import StackClock
+
+    wall = [100.0]
+    clock = StackClock("sim", monotonic=lambda: wall[0])
+    node = _FakeNode(clock)
+    service = SafetyService(node, SafetyLimiter(SafetyConfig()))  # type: ignore[arg-type]
+
+    def sim_tick(t: float, paused: bool = False) -> None:
+        clock.on_clock(Clock(header=Header(stamp=t), paused=paused))
+        service.limiter.on_laser(Detections(header=Header(stamp=t), sensor="laser"), t)
+        service.limiter.on_policy(
+            Twist(header=Header(stamp=t), v=0.5, omega=0.0, source="policy"), t
+        )
+        service.tick()
+        wall[0] += 0.1
+
+    def last(topic: str):
+        return next(m for name, m in reversed(node.sent) if name == topic)
+
+    service.tick()
+    assert last("base/cmd_vel").limits == ["clock_stale"]  # no clock yet: nothing moves
+    for k in range(30):
+        sim_tick(k * 0.1)
+    base = last("base/cmd_vel")
+    assert base.v > 0.3 and base.header.stamp == pytest.approx(2.9)  # stamped in sim time
+    wall[0] += 1.0  # the sim died: sim time stands still, so does the command's age
+    service.tick()
+    base, status = last("base/cmd_vel"), last("safety/status")
+    assert (base.v, base.limits, status.state) == (0.0, ["clock_stale"], "stopped")
+    assert not status.estop_latched
+    sim_tick(3.0, paused=True)  # a paused sim says so
+    wall[0] += 1.0
+    service.tick()
+    assert last("base/cmd_vel").limits == ["sim_paused"]
+    for k in range(31, 35):  # running again: it moves again, ramping up from zero
+        sim_tick(k * 0.1)
+    assert 0.0 < last("base/cmd_vel").v < 0.5

@@ -22,27 +22,25 @@ from tests.helpers import wait_for
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
 def topics(out: list) -> list[str]:
     return [name for name, _ in out]
 
 
-def test_tick_publishes_sensors_truth_and_pilot() -> None:
+def test_tick_publishes_the_clock_then_sensors_truth_and_pilot() -> None:
     live = LiveSim(LiveConfig(task="group", seed=1))
     first = live.tick()
-    assert topics(first)[:1] == ["trial/event"]  # episode_start
+    assert topics(first)[:2] == ["clock", "trial/event"]  # the time, then episode_start
     names = topics(first)
     for name in ("sim/truth", "sensors/laser", "sensors/rgbd", "base/odom", "pilot/cmd_vel"):
         assert name in names
-    assert "pilot/target" in names  # the first selection
-    assert "pilot/target" not in topics(live.tick())  # only on change
+    stamps = {m.header.stamp for _, m in first if m.header.stamp is not None}
+    assert stamps == {0.0}  # one time base: the clock is the messages' stamp
+    choice = dict(first)["pilot/target"]
+    assert choice.chosen_at == 0.0 and choice.x is not None
+    # A state: the same choice every tick, where the person is now, for late joiners.
+    refresh = dict(live.tick())["pilot/target"]
+    assert refresh.chosen_at == 0.0 and refresh.header.stamp == pytest.approx(0.1)
+    assert dict(live.tick())["clock"].header.stamp == pytest.approx(0.2)
 
 
 def test_pilot_target_only_sends_the_target_but_no_commands() -> None:
@@ -57,24 +55,26 @@ def test_pilot_target_only_sends_the_target_but_no_commands() -> None:
         live.control({"op": "pilot", "commands": "yes"})
 
 
-def test_base_commands_drive_and_go_stale() -> None:
-    clock = FakeClock()
-    live = LiveSim(LiveConfig(task="group", seed=1, drive="base"), clock=clock)
+def test_base_commands_drive_and_go_stale_in_sim_time() -> None:
+    live = LiveSim(LiveConfig(task="group", seed=1, drive="base", speed=10.0))
     start = live.status()
     for _ in range(5):
         live.tick()
     robot = live._sim.world.state.robot
     assert robot.v == 0.0  # no command: the base stays put
-    live.on_base_cmd(Twist(header=Header(), v=0.3, omega=0.0, source="safety"))
     for _ in range(20):
-        clock.now += 0.1 * 0.2  # fresh: within the timeout
+        live.on_base_cmd(Twist(header=Header(), v=0.3, omega=0.0, source="safety"))
         live.tick()
     assert live._sim.world.state.robot.v > 0.2
-    clock.now += 1.0  # the command is now stale
+    # No more commands: stale after command_timeout (0.5) of *sim* time, 5 ticks, at any
+    # --speed, however little wall time passed.
+    for _ in range(5):
+        live.tick()
+    assert live.stale_commands == 0
     for _ in range(20):
         live.tick()
     assert live._sim.world.state.robot.v == pytest.approx(0.0, abs=1e-9)
-    assert live.stale_commands >= 20
+    assert live.stale_commands == 20
     assert start["drive"] == "base"
 
 
@@ -82,10 +82,14 @@ def test_control_ops() -> None:
     live = LiveSim(LiveConfig(task="group", seed=1))
     live.tick()
     assert live.control({"op": "pause"})["paused"] is True
-    assert not [n for n in topics(live.tick()) if n == "sim/truth"]
+    paused = live.tick()
+    assert topics(paused) == ["clock"] and paused[0][1].paused  # stopped, not dead
     assert live.control({"op": "resume"})["paused"] is False
+    before = live.status()["sim_time"]
     status = live.control({"op": "reset", "task": "follow", "seed": 9})
     assert (status["task"], status["seed"], status["episode"]) == ("follow", 9, 0)
+    assert status["sim_time"] > before  # the clock runs on: one time line per sim process
+    assert live.tick()[0][1].header.stamp == status["sim_time"]
     assert live.control({"op": "speed", "value": 4})["speed"] == 4.0
     assert live.period == pytest.approx(0.025)
     for bad in ({"op": "fly"}, {"op": "reset", "task": "dance"}, {"op": "speed", "value": -1}):
@@ -140,3 +144,22 @@ def test_live_service_publishes_what_the_lockstep_computes(router: str) -> None:
     assert got[0].header.stamp <= 0.2
     for message in got[:n]:
         assert _strip_seq(message) == expected[message.header.stamp]
+
+
+def test_the_clock_waits_for_the_stack_then_starts() -> None:
+    live = LiveSim(LiveConfig(task="group", seed=1))
+    live.wait_for(["perception", "policy"], timeout=30.0, now=0.0)
+    out = live.tick(now=1.0)
+    assert topics(out) == ["clock"] and out[0][1].paused  # held: published, not running
+    assert live.status()["waiting_for"] == ["perception", "policy"]
+    live.on_alive("perception", True)
+    live.on_alive("recorder", True)  # not waited for
+    assert "sim/truth" not in topics(live.tick(now=2.0))
+    live.on_alive("policy", True)
+    first = live.tick(now=3.0)
+    assert "sim/truth" in topics(first) and first[0][1].header.stamp == 0.0  # t = 0 now
+    # Nobody comes: after the timeout the clock starts anyway.
+    lonely = LiveSim(LiveConfig(task="group", seed=1))
+    lonely.wait_for(["policy"], timeout=5.0, now=0.0)
+    assert "sim/truth" not in topics(lonely.tick(now=4.9))
+    assert "sim/truth" in topics(lonely.tick(now=5.0)) and lonely.status()["waiting_for"] == []

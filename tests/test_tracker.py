@@ -422,3 +422,48 @@ def test_a_deleted_track_gives_its_id_back_once() -> None:
         assert len(ids) == len(set(ids)), ids
     assert sorted(x.id for x in out[-1].tracks)[0] == first
     assert len(out[-1].tracks) == 2
+
+
+@pytest.mark.parametrize("cls", [Tracker, NaiveTracker])
+def test_a_refresh_of_the_choice_taken_never_moves_the_target(cls: type) -> None:
+    """The pilot republishes its choice each tick (for late joiners); a tracker that took
+    it ignores the refresh, even one pointing at somebody else, until it is reset."""
+    tracker = cls()
+    a, b = (2.0, 1.0), (2.0, -1.0)
+    scene = Scene(3)
+    pose = Pose2D(0, 0, 0)
+
+    def step(t: float, selection: TargetSelection | None) -> Tracks:
+        return tracker.step(t, pose, [scene.laser(t, pose, [a, b])], selection)
+
+    choose_a = TargetSelection(header=Header(stamp=0.0), x=a[0], y=a[1], chosen_at=0.0)
+    out = step(0.0, choose_a)
+    for k in range(1, 10):
+        out = step(k * DT, refreshed(choose_a, k * DT))
+    chosen = out.target_id
+    assert chosen is not None and _target_xy(out) == pytest.approx(a, abs=0.3)
+    # A refresh of the same choice at b's position (a stale or odd one): nothing changes.
+    odd = TargetSelection(header=Header(stamp=1.0), x=b[0], y=b[1], chosen_at=0.0)
+    assert step(1.0, odd).target_id == chosen
+    # A new choice (another chosen_at) moves it.
+    new = TargetSelection(header=Header(stamp=1.1), x=b[0], y=b[1], chosen_at=1.1)
+    out = step(1.1, new)
+    assert out.target_id not in (None, chosen) and _target_xy(out) == pytest.approx(b, abs=0.3)
+    # After a reset (a restart), a refresh is a choice again: a late joiner learns it.
+    tracker.reset()
+    for k in range(12, 20):
+        out = step(
+            k * DT, TargetSelection(header=Header(stamp=k * DT), x=a[0], y=a[1], chosen_at=0.0)
+        )
+    assert out.target_id is not None and _target_xy(out) == pytest.approx(a, abs=0.3)
+
+
+def refreshed(selection: TargetSelection, stamp: float) -> TargetSelection:
+    return TargetSelection(
+        header=Header(stamp=stamp), x=selection.x, y=selection.y, chosen_at=selection.chosen_at
+    )
+
+
+def _target_xy(out: Tracks) -> tuple[float, float]:
+    (target,) = [t for t in out.tracks if t.is_target]
+    return target.x, target.y

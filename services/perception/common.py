@@ -68,6 +68,30 @@ class PeopleTracker(Protocol):
         return self.output()
 
 
+class ChoiceFilter:
+    """Tells the pilot's new choices from refreshes of the one a tracker has taken.
+
+    The pilot republishes its choice with the person's current position
+    (TargetSelection.chosen_at), for a perception that joins late. A tracker
+    that took that choice already must not take it again: re-binding to
+    whoever is nearest the refreshed point would undo what the tracker keeps
+    through occlusions. After `reset` (a new episode, a restart) the next
+    refresh is a new choice again.
+    """
+
+    def __init__(self) -> None:
+        self.taken: float | None = None
+
+    def reset(self) -> None:
+        self.taken = None
+
+    def is_new(self, selection: TargetSelection) -> bool:
+        if selection.chosen_at is not None and selection.chosen_at == self.taken:
+            return False
+        self.taken = selection.choice
+        return True
+
+
 def robot_to_odom(pose: Pose2D, points: np.ndarray) -> np.ndarray:
     """(k, 2) robot-frame points (or vectors with the translation left out) in the odom frame."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)

@@ -24,6 +24,7 @@ import numpy as np
 
 from schemas.messages import Detections, Header, TargetSelection, Tracks
 from services.perception.common import (
+    ChoiceFilter,
     PeopleTracker,
     Pose2D,
     detection_arrays,
@@ -66,6 +67,7 @@ class NaiveTracker(PeopleTracker):
         self.target_id: int | None = None
         self._pending: tuple[float, float] | None = None
         self._lost_at: tuple[float, float] | None = None
+        self.choices = ChoiceFilter()
 
     def _points(
         self, pose: Pose2D, scans: Sequence[Detections]
@@ -158,6 +160,8 @@ class NaiveTracker(PeopleTracker):
             self.target_id, self._pending, self._lost_at = best.id, None, None
 
     def select(self, selection: TargetSelection, pose: Pose2D) -> None:
+        if not self.choices.is_new(selection):
+            return  # a refresh of the choice taken (common.ChoiceFilter)
         self._lost_at = None
         if selection.track_id is not None:
             self.target_id, self._pending = selection.track_id, None

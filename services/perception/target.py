@@ -1,7 +1,9 @@
 """The primary interaction target: which track is the person the pilot chose.
 
-The pilot's selection (`pilot/target`) comes once, when the choice changes: a
-point clicked in the robot frame (or a track id). It is kept as a point in the
+The pilot's selection (`pilot/target`) is a new choice when the pilot changes
+its mind, else a refresh of the standing one, which the tracker has taken
+already and ignores (common.ChoiceFilter): a point clicked in the robot frame
+(or a track id). A new choice is kept as a point in the
 odom frame until a track there exists: the nearest confirmed track within
 `select_radius`, else the nearest tentative one (at the start of an episode no
 track is confirmed yet). The binding is by track id, so the target keeps its

@@ -49,7 +49,7 @@ import numpy as np
 
 from schemas.messages import Detections, Header, TargetSelection, Track, Tracks
 from services.perception.association import gnn
-from services.perception.common import PeopleTracker, Pose2D, detection_arrays
+from services.perception.common import ChoiceFilter, PeopleTracker, Pose2D, detection_arrays
 from services.perception.config import TrackerConfig
 from services.perception.ground_truth import make_track
 from services.perception.kalman import FilterBank
@@ -123,6 +123,7 @@ class Tracker(PeopleTracker):
             companion_speed_diff=cfg.companion_speed_diff,
             companion_radius_max=cfg.companion_radius_max,
         )
+        self.choices = ChoiceFilter()
         self._half_fov = math.radians(cfg.rgbd_fov_deg) / 2
         self._laser_r = np.eye(2) * cfg.laser_sigma**2
         self._seq = 0
@@ -147,6 +148,7 @@ class Tracker(PeopleTracker):
         self._graveyard = np.zeros((0, 7))
         self._merge_due = False
         self.target.reset()
+        self.choices.reset()
 
     def _count(self, name: str, n: int = 1) -> None:
         if n:
@@ -676,7 +678,13 @@ class Tracker(PeopleTracker):
     # -- the pilot's target --------------------------------------------------
 
     def select(self, selection: TargetSelection, pose: Pose2D) -> None:
-        """The pilot's choice: a point in the robot frame at `pose`, a track id, or none."""
+        """The pilot's choice: a point in the robot frame at `pose`, a track id, or none.
+
+        A refresh of the choice already taken changes nothing (common.ChoiceFilter).
+        """
+        if not self.choices.is_new(selection):
+            self._count("selection_refreshes")
+            return
         if selection.track_id is not None:
             self.target.select_id(selection.track_id)
         elif selection.x is not None and selection.y is not None:

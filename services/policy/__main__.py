@@ -144,6 +144,7 @@ class PolicyService:
             lambda spec: load_policy(spec, model_dir, self.task),
             config.switcher,
             identify=lambda spec: identify(spec, model_dir, self.task),
+            wall=node.clock.now,  # status and event stamps: the stack's time
         )
         if error:
             log.error("%s", error)

@@ -16,13 +16,16 @@ test episode never lends a single step to training.
 
 Only `perception/tracks`, `pilot/cmd_vel` and `trial/event` are read, so a
 dataset collected with ground-truth tracks, with the Kalman tracker, or
-recorded live loads alike.
+recorded live loads alike. A record that does not decode (garbage a client
+put on the wire, which the recorder keeps as it came) is skipped and counted
+per topic (`DatasetFile.rejected`) unless `errors="raise"` (`--strict`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from schemas.mcap_io import read_by_topic
+from schemas.mcap_io import OnError, read_by_topic
 from schemas.messages import Tracks, TrialEvent, Twist
 from services.policy.artifact import file_sha256
 from telesocial.config import ConfigError
@@ -75,6 +78,8 @@ class DatasetFile:
     #: The command line that recorded the file and the source revision it ran ("" if unknown).
     command: str = ""
     source_revision: str = ""
+    #: Undecodable records skipped, per topic.
+    rejected: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -87,6 +92,7 @@ class DatasetFile:
             "perception": self.perception,
             "command": self.command,
             "source_revision": self.source_revision,
+            "rejected": dict(self.rejected),
         }
 
 
@@ -118,6 +124,14 @@ class Dataset:
                 raise KeyError(f"episode {key!r} is not in this dataset")
             out.append(self._index[key])
         return out
+
+    @property
+    def rejected(self) -> Counter[str]:
+        """Undecodable records skipped in all files, per topic."""
+        total: Counter[str] = Counter()
+        for info in self.files:
+            total.update(info.rejected)
+        return total
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -181,11 +195,15 @@ def file_metadata(path: str | Path) -> dict[str, str]:
 
 
 def load_file(
-    path: str | Path, *, max_gap: float = DEFAULT_MAX_GAP, robot: str | None = None
+    path: str | Path,
+    *,
+    max_gap: float = DEFAULT_MAX_GAP,
+    robot: str | None = None,
+    errors: OnError = "skip",
 ) -> tuple[list[Episode], DatasetFile]:
     """The episodes of one MCAP file (see the module docstring)."""
     path = Path(path)
-    by_topic = read_by_topic(path, [TRACKS, PILOT, EVENTS], robot=robot)
+    by_topic = read_by_topic(path, [TRACKS, PILOT, EVENTS], robot=robot, errors=errors)
     tracks = [(r.log_time, r.message) for r in by_topic.get(TRACKS, [])]
     pilot = [(r.log_time, r.message) for r in by_topic.get(PILOT, [])]
     events = [(r.log_time, r.message) for r in by_topic.get(EVENTS, [])]
@@ -236,12 +254,17 @@ def load_file(
         perception=meta.get("perception", ""),
         command=meta.get("command", ""),
         source_revision=meta.get("source_revision", ""),
+        rejected=dict(sorted(by_topic.rejected_by_topic.items())),
     )
     return episodes, info
 
 
 def load_dataset(
-    paths: Sequence[str | Path], *, max_gap: float = DEFAULT_MAX_GAP, robot: str | None = None
+    paths: Sequence[str | Path],
+    *,
+    max_gap: float = DEFAULT_MAX_GAP,
+    robot: str | None = None,
+    errors: OnError = "skip",
 ) -> Dataset:
     """Every episode of `paths`; ValueError for a file with no usable samples."""
     if not paths:
@@ -252,7 +275,7 @@ def load_dataset(
     files: list[DatasetFile] = []
     names: set[str] = set()
     for path in paths:
-        eps, info = load_file(path, max_gap=max_gap, robot=robot)
+        eps, info = load_file(path, max_gap=max_gap, robot=robot, errors=errors)
         if info.name in names:
             raise ValueError(f"two dataset files are named {info.name}: episode keys would clash")
         names.add(info.name)

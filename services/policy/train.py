@@ -18,6 +18,7 @@ import argparse
 import datetime as dt
 import sys
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
@@ -26,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from schemas.errors import SchemaError
+from schemas.mcap_io import OnError, rejections_line
 from services.policy.base import LearnedPolicy, Log, Policy
 from services.policy.dataset import Dataset, Episode, Split, load_dataset, split_episodes
 from services.policy.training import TrainConfig
@@ -74,6 +77,14 @@ class TrainResult:
     def metrics(self) -> dict[str, Any]:
         return self.manifest["metrics"]
 
+    @property
+    def rejected(self) -> Counter[str]:
+        """Undecodable records skipped while reading the dataset, per topic."""
+        total: Counter[str] = Counter()
+        for info in self.manifest["dataset"]["files"]:
+            total.update(info.get("rejected", {}))
+        return total
+
 
 def check_task(dataset: Dataset, task: str) -> None:
     """A file that says which task it holds must hold `task`."""
@@ -92,11 +103,13 @@ def train_policy(
     config: dict[str, Any] | None = None,
     log: Log = stderr_log,
     command: str = "",
+    errors: OnError = "skip",
 ) -> TrainResult:
     """Fit policy `name` on `data` (paths, or a loaded Dataset) and write `out` if given.
 
     `command` is the command line recorded in the manifest as the artifact's origin, with
-    the source revision at the start (`git describe --dirty`).
+    the source revision at the start (`git describe --dirty`). `errors` is what reading
+    `data` does with an undecodable record: skip and count it, or raise (`--strict`).
     """
     import torch
 
@@ -113,7 +126,7 @@ def train_policy(
     if not isinstance(policy, LearnedPolicy):
         raise ValueError(f"policy {name!r} is not trained (it needs no artifact)")
     t0 = time.perf_counter()
-    dataset = data if isinstance(data, Dataset) else load_dataset(list(data))
+    dataset = data if isinstance(data, Dataset) else load_dataset(list(data), errors=errors)
     check_task(dataset, task)
     split = split_episodes(
         dataset.keys,
@@ -131,7 +144,8 @@ def train_policy(
         f"train {name}/{task}: {dataset.steps} steps in {len(dataset.episodes)} episodes; "
         f"split {len(train)}/{len(val)}/{len(test)} episodes "
         f"({sum(map(len, train))}/{sum(map(len, val))}/{sum(map(len, test))} steps) "
-        f"train/val/test, seed {settings.seed}; loaded in {time.perf_counter() - t0:.1f} s"
+        f"train/val/test, seed {settings.seed}; loaded in {time.perf_counter() - t0:.1f} s; "
+        f"{rejections_line(dataset.rejected)}"
     )
     fit = policy.fit(train, val, settings, log)
     fit.pop("sklearn_models", None)
@@ -202,6 +216,9 @@ def add_train_args(parser: argparse.ArgumentParser) -> None:
         "--mode", choices=("tbptt", "windowed"), default=None, help="recurrent training (tbptt)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument(
+        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
+    )
 
 
 def settings_from_args(ns: argparse.Namespace) -> TrainConfig:
@@ -251,8 +268,9 @@ def train_main(ns: argparse.Namespace) -> int:
             config=config,
             log=(lambda _line: None) if ns.quiet else stderr_log,
             command=getattr(ns, "command_line", ""),
+            errors="raise" if getattr(ns, "strict", False) else "skip",
         )
-    except (UnknownPolicyError, ConfigError, ValueError, OSError) as exc:
+    except (UnknownPolicyError, ConfigError, SchemaError, ValueError, OSError) as exc:
         print(f"telesocial train: {exc}", file=sys.stderr)
         return 2
     m = result.metrics
@@ -260,6 +278,7 @@ def train_main(ns: argparse.Namespace) -> int:
         f"train {ns.policy}/{ns.task}: wrote {result.out} — test MSE {m['test']['mse']:.5f} "
         f"(train {m['train']['mse']:.5f}, val {m['val']['mse'] or float('nan'):.5f}), "
         f"{result.manifest['training'].get('seconds', 0):.0f} s, "
-        f"content hash {result.policy.artifact[:12]}"
+        f"content hash {result.policy.artifact[:12]}; "
+        f"{rejections_line(result.rejected)}"
     )
     return 0

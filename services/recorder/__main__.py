@@ -78,7 +78,8 @@ def start(node: Node, ns: argparse.Namespace) -> None:
         "host": socket.gethostname(),
         "keys": " ".join(ns.keys),
     }
-    recorder = Recorder(config, metadata)
+    # Log times are when samples arrived (wall); its own messages carry the stack's stamps.
+    recorder = Recorder(config, metadata, stamps=node.clock.now)
     subs = [
         node.subscribe_raw(
             node.key(k), lambda s: recorder.offer(s, timeout=None), capacity=ns.capacity
@@ -99,6 +100,7 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     node.queryable("recorder/control", recorder.control)
     if not ns.no_autostart:
         recorder.start(ns.name)
+    node.ready()  # recording: a simulator waiting for the stack may start its clock
     try:
         node.run()
     finally:

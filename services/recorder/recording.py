@@ -225,7 +225,8 @@ class Recording:
     """A named recording: parts rotated by size and age, counters across them.
 
     Not thread-safe by itself; `Recorder` serialises access. `clock` is wall
-    time (seconds), injectable for tests.
+    time (seconds, the log times), injectable for tests; `stamps` is the stack's
+    time for the header stamps of the recorder's own messages (default: `clock`).
     """
 
     def __init__(
@@ -235,12 +236,14 @@ class Recording:
         metadata: dict[str, str] | None = None,
         *,
         clock: Any = time.time,
+        stamps: Any = None,
     ) -> None:
         if not _NAME.match(name):
             raise RecorderError(f"recording name {name!r}: letters, digits, . _ - only")
         self.name = name
         self.config = config
         self._clock = clock
+        self._stamps = stamps or clock
         self._metadata = {**(metadata or {}), "recording": name}
         self.parts: list[Path] = []
         self.sequences: dict[str, int] = {}
@@ -357,7 +360,9 @@ class Recording:
             "inbox": self.inbox_drops,
         }
         data.update({f"key:{k}"[:256]: n for k, n in sorted(self.queue_drops.items())})
-        event = TrialEvent(header=Header(stamp=now, frame="recorder"), kind=DROPS_KIND, data=data)
+        event = TrialEvent(
+            header=Header(stamp=self._stamps(), frame="recorder"), kind=DROPS_KIND, data=data
+        )
         sample = _Internal(self._prefix + DROPS_TOPIC, encode(event), now)
         self.write(sample)
 
@@ -407,10 +412,12 @@ class Recorder:
         metadata: dict[str, str] | None = None,
         *,
         clock: Any = time.time,
+        stamps: Any = None,
     ) -> None:
         self.config = config
         self._metadata = dict(metadata or {})
         self._clock = clock
+        self._stamps = stamps
         self._queue: deque[Sample] = deque()
         lock = threading.Lock()
         self._ready = threading.Condition(lock)  # the writer waits for samples
@@ -482,7 +489,9 @@ class Recorder:
             if self._recording is not None:
                 raise RecorderError(f"already recording {self._recording.name}; stop it first")
             name = name or time.strftime("rec-%Y%m%dT%H%M%S", time.localtime(self._clock()))
-            recording = Recording(name, self.config, self._metadata, clock=self._clock)
+            recording = Recording(
+                name, self.config, self._metadata, clock=self._clock, stamps=self._stamps
+            )
             recording.add_inbox_drops(0)
             self._inbox_base = self._inbox_drops
             with self._ready:

@@ -9,7 +9,15 @@ every change; answers safety/control:
     {"op": "estop", "reason": ..., "origin": ...}  engage the latch (also: an EStop put)
     {"op": "reset", "reason": ..., "origin": ...}  release it: the one reset path
 
-Inputs are timed on arrival (monotonic clock), not by their header stamps.
+Inputs are timed on arrival, not by their header stamps, on the stack's timing
+clock (telesocial/clock.py): with a simulator (`--clock sim`, as compose.yaml
+runs it) that is sim time, so freshness, ramps and the 20 Hz output all run in
+sim time and `--speed K` changes nothing but how fast it all goes; without
+one it is the monotonic clock. Sim time can be frozen by a dead or paused
+simulator, so a watchdog on the wall clock stands beside it: sim time that
+has not moved for `clock_timeout` stops the base at once ("clock_stale", or
+"sim_paused" when the clock says so). Every output is stamped in the stack's
+time.
 """
 
 from __future__ import annotations
@@ -17,7 +25,6 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -42,13 +49,35 @@ class SafetyService:
     def __init__(self, node: Node, limiter: SafetyLimiter) -> None:
         self.node = node
         self.limiter = limiter
+        self.clock = node.clock
         self._lock = threading.Lock()
         self._ticks = 0
         self._last_status: tuple[object, ...] | None = None
+        self._clock_resets = 0
+
+    def now(self) -> float:
+        """The limiter's time: sim time with a simulator, monotonic without."""
+        return self.clock.timing()
+
+    def halt_reason(self) -> str | None:
+        """Why sim time cannot be trusted now (the wall-clock watchdog), or None."""
+        clock = self.clock
+        if clock.mode != "sim":
+            return None
+        timeout = max(self.limiter.config.clock_timeout, 3 * clock.wall_period(clock.period))
+        if clock.age() <= timeout:
+            return None
+        return "sim_paused" if clock.paused else "clock_stale"
 
     def tick(self) -> None:
         with self._lock:
-            twist, status = self.limiter.tick(time.monotonic())
+            if self.clock.resets != self._clock_resets:
+                # The simulator started again: what came before is from another time line.
+                self._clock_resets = self.clock.resets
+                self.limiter.reset()
+            twist, status = self.limiter.tick(
+                self.now(), stamp=self.clock.now(), halt=self.halt_reason()
+            )
             self.node.publish("base/cmd_vel", twist)
             self._ticks += 1
             self._maybe_status(status)
@@ -61,7 +90,7 @@ class SafetyService:
             self.node.publish("safety/status", status)
 
     def on_estop(self, message: EStop) -> None:
-        self.limiter.on_estop(message, time.monotonic())
+        self.limiter.on_estop(message, self.now())
         if message.engage:
             self.tick()  # the zero goes out now, not at the next tick
 
@@ -70,10 +99,10 @@ class SafetyService:
         reason = str(request.get("reason", ""))
         origin = str(request.get("origin", "control"))
         if op == "estop":
-            self.limiter.engage_estop(reason or "estop query", origin, time.monotonic())
+            self.limiter.engage_estop(reason or "estop query", origin, self.now())
             self.tick()
         elif op == "reset":
-            self.limiter.reset_estop(reason, origin, time.monotonic())
+            self.limiter.reset_estop(reason, origin, self.now())
             self.tick()
         elif op != "status":
             raise ValueError(f"unknown op {op!r}; known: status, estop, reset")
@@ -86,16 +115,16 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     service = SafetyService(node, limiter)
 
     def on_pilot(twist: Twist) -> None:
-        limiter.on_pilot(twist, time.monotonic())
+        limiter.on_pilot(twist, service.now())
 
     def on_policy(twist: Twist) -> None:
-        limiter.on_policy(twist, time.monotonic())
+        limiter.on_policy(twist, service.now())
 
     def on_tracks(tracks: Tracks) -> None:
-        limiter.on_tracks(tracks, time.monotonic())
+        limiter.on_tracks(tracks, service.now())
 
     def on_laser(laser: Detections) -> None:
-        limiter.on_laser(laser, time.monotonic())
+        limiter.on_laser(laser, service.now())
 
     # Small queues: only the newest command or frame matters; an e-stop is never dropped.
     node.subscribe("pilot/cmd_vel", on_pilot, capacity=4)
@@ -104,7 +133,15 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     node.subscribe("sensors/laser", on_laser, capacity=2)
     node.subscribe("safety/estop", service.on_estop, capacity=64)
     node.queryable("safety/control", service.control)
-    node.every(config.period, service.tick, name="safety")
+    loops = []
+
+    def tick() -> None:
+        service.tick()
+        # 20 Hz of the stack's time: at --speed K the output runs K times as often.
+        for loop in loops:  # empty on a first tick that beats the append below
+            loop.period = node.clock.wall_period(config.period)
+
+    loops.append(node.every(config.period, tick, name="safety"))
 
 
 if __name__ == "__main__":

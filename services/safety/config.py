@@ -46,6 +46,11 @@ demonstrates in. A real base sets its own in a --safety-config file.
     reset_via_topic        false     an EStop(engage=false) on safety/estop is ignored and
                                      counted; the one reset path is the safety/control
                                      {"op": "reset"} query, which answers the operator
+    clock_timeout          0.5 s     (wall, monotonic) with a simulator's clock, sim time that
+                                     has not moved for this long (or 3 ticks at a slow
+                                     --speed, whichever is longer) means the simulator is
+                                     paused or dead: stop at once. Everything else above is
+                                     in the stack's time, which a dead simulator freezes
 """
 
 from __future__ import annotations
@@ -85,6 +90,7 @@ class SafetyConfig:
     max_plausible_v: float = 2.0
     max_plausible_omega: float = 6.0
     reset_via_topic: bool = False
+    clock_timeout: float = 0.5
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
@@ -94,7 +100,7 @@ class SafetyConfig:
             raise ValueError(f"need v_min <= 0 <= v_max, got [{self.v_min}, {self.v_max}]")
         positive = (
             "omega_max accel decel alpha period max_dt fresh_time perception_timeout "
-            "stop_distance stop_half_width max_plausible_v max_plausible_omega"
+            "clock_timeout stop_distance stop_half_width max_plausible_v max_plausible_omega"
         )
         for name in positive.split():
             if getattr(self, name) <= 0:

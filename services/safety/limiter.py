@@ -1,10 +1,13 @@
 """SafetyLimiter: mux, limits, proximity, watchdog and e-stop, with no Zenoh in it.
 
 Inputs arrive through `on_pilot`, `on_policy`, `on_tracks`, `on_laser` with the
-time they were received (`now`, on the limiter's clock: monotonic seconds live,
-sim seconds in lockstep). Header stamps are not used for freshness: live they
-are sim or another host's wall time, and a clock skew must not make a stale
-command look fresh. `tick(now)` produces the one command the base executes.
+time they were received (`now`, on the limiter's clock: the stack's timing
+clock live, sim seconds with a simulator and monotonic seconds without one;
+sim seconds in lockstep). Header stamps are not used for freshness: they may
+be another host's, and a clock skew must not make a stale command look fresh.
+`tick(now, stamp)` produces the one command the base executes, stamped with
+the stack's time; `halt` (e.g. "clock_stale": the simulator stopped, so the
+limiter's own clock did too) stops at once, as the e-stop does, unlatched.
 
 One tick, in order:
 
@@ -217,21 +220,31 @@ class SafetyLimiter:
 
     # -- the tick --------------------------------------------------------
 
-    def tick(self, now: float | None = None) -> tuple[Twist, SafetyStatus]:
-        """The base command for now, and the status that explains it."""
+    def tick(
+        self, now: float | None = None, stamp: float | None = None, halt: str | None = None
+    ) -> tuple[Twist, SafetyStatus]:
+        """The base command for now, and the status that explains it.
+
+        `stamp` (default `now`) is the outputs' header stamp; `halt`, a reason to
+        stop at once (zero, no ramp) without latching.
+        """
         with self._lock:
             now = self._now(now)
+            stamp = now if stamp is None else stamp
             cfg = self.config
             dt = cfg.period if self._last_tick is None else now - self._last_tick
             dt = min(max(dt, 0.0), cfg.max_dt)
             self._last_tick = now
             self._count("ticks")
             reasons: list[str] = []
-            if self.estop_latched:
+            if self.estop_latched or halt:
                 self._v = self._omega = 0.0
                 self._winner = None
-                self._finish("estop", "", ["estop"], None)
-                return self._outputs(now)
+                if self.estop_latched:
+                    self._finish("estop", "", ["estop"], None)
+                else:
+                    self._finish("stopped", "", [str(halt)], None)
+                return self._outputs(stamp)
             command = self._select(now)
             self._winner = None if command is None else command.twist
             if command is None:
@@ -262,7 +275,7 @@ class SafetyLimiter:
             self._v = 0.0 if abs(v) < 1e-9 else v
             self._omega = 0.0 if abs(w) < 1e-9 else w
             self._finish(self._state_of(command, reasons), source, reasons, self.nearest)
-            return self._outputs(now)
+            return self._outputs(stamp)
 
     def _select(self, now: float) -> _Command | None:
         fresh = self.config.fresh_time
@@ -368,10 +381,10 @@ class SafetyLimiter:
         for reason in reasons:
             self._count(f"limit_{reason}")
 
-    def _outputs(self, now: float) -> tuple[Twist, SafetyStatus]:
+    def _outputs(self, stamp: float) -> tuple[Twist, SafetyStatus]:
         winner = self._winner
         twist = Twist(
-            header=Header(stamp=max(now, 0.0)),
+            header=Header(stamp=max(stamp, 0.0)),
             v=self._v,
             omega=self._omega,
             source=self.source or "safety",
@@ -379,7 +392,7 @@ class SafetyLimiter:
             artifact=winner.artifact if winner is not None else "",
             limits=list(self.reasons),
         )
-        return twist, self.status(now)
+        return twist, self.status(stamp)
 
     # -- reporting -------------------------------------------------------
 
@@ -388,10 +401,10 @@ class SafetyLimiter:
         """The last (v, ω) sent to the base."""
         return self._v, self._omega
 
-    def status(self, now: float | None = None) -> SafetyStatus:
+    def status(self, stamp: float | None = None) -> SafetyStatus:
         with self._lock:
             return SafetyStatus(
-                header=Header(stamp=max(self._now(now), 0.0)),
+                header=Header(stamp=max(self._now(stamp), 0.0)),
                 state=self.state,  # type: ignore[arg-type]
                 source=self.source,
                 reasons=list(self.reasons),

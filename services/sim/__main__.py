@@ -3,12 +3,18 @@
 Publishes sensors/laser, sensors/rgbd, base/odom, sim/truth (and, with the
 pilot on, pilot/cmd_vel and pilot/target) every tick; drives the world with
 base/cmd_vel; answers sim/control (status, reset, pause, resume, speed).
+It is the stack's clock: `clock` every tick (paused too), the sim time every
+service stamps with. `--wait-for perception,policy,...` holds the clock until
+those services are serving (compose.yaml's stack does), so a trial starts with
+the whole robot up, as a lockstep run does.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
+import time
 from pathlib import Path
 
 from services.sim.live import LiveConfig, LiveSim
@@ -17,6 +23,8 @@ from services.sim.stepper import SimConfig
 from telesocial.config import load_file
 from telesocial.node import Node
 from telesocial.service import service_main
+
+log = logging.getLogger(__name__)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +44,16 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="the pilot picks the target (pilot/target), sends no pilot/cmd_vel: a policy drives",
     )
     parser.add_argument("--sim-config", type=Path, help="SimConfig overrides, JSON or YAML")
+    parser.add_argument(
+        "--wait-for",
+        default="",
+        metavar="SERVICES",
+        help="comma-separated services (e.g. perception,policy,safety,recorder) whose "
+        "liveliness the clock waits for before it starts; published paused meanwhile",
+    )
+    parser.add_argument(
+        "--wait-timeout", type=float, default=60.0, help="wall seconds to wait for them at most"
+    )
 
 
 def start(node: Node, ns: argparse.Namespace) -> None:
@@ -54,11 +72,16 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     if ns.drive == "base":
         node.subscribe("base/cmd_vel", live.on_base_cmd, capacity=4)
     node.queryable("sim/control", live.control)
+    waited = [name.strip() for name in ns.wait_for.split(",") if name.strip()]
+    if waited:
+        live.wait_for(waited, ns.wait_timeout, time.monotonic())
+        log.info("sim: the clock waits for %s", ", ".join(waited))
+        node.watch_alive(live.on_alive)
 
     loops = []
 
     def tick() -> None:
-        for name, message in live.tick():
+        for name, message in live.tick(time.monotonic()):
             node.publish(name, message)
         for loop in loops:
             loop.period = live.period  # follows a `speed` control request from the next tick

@@ -4,19 +4,27 @@
 messages to publish; the world advances under the freshest `base/cmd_vel`
 (or, with `drive="pilot"`, under the in-process expert's own command, for a
 stack that has no safety service to relay it).
+
+The sim is the stack's clock: every tick, paused or not, it publishes `clock`
+(the sim time of its messages, the speed, whether it is paused), and every
+other service stamps with that time (telesocial/clock.py). Sim time never runs
+back within one sim process: a `reset` starts the new world where the old
+clock stood, as a new episode does, so a recording holds one time line.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
-import time
-from collections.abc import Callable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from schemas.messages import Header, Message, TrialEvent, Twist
+from schemas.messages import Clock, Header, Message, TrialEvent, Twist
 from services.sim.state import TASKS, Task
 from services.sim.stepper import SimConfig, SimStepper
+
+log = logging.getLogger(__name__)
 
 Drive = Literal["base", "pilot"]
 
@@ -33,32 +41,29 @@ class LiveConfig:
     #: Publish the pilot's commands. Off, the pilot only picks the interaction target
     #: (pilot/target) and a policy drives: safety lets fresh pilot commands win.
     pilot_commands: bool = True
-    #: A base command older than this (wall seconds) counts as none: the base stops.
+    #: A base command older than this (sim seconds) counts as none: the base stops.
     command_timeout: float = 0.5
 
 
 class LiveSim:
     """Thread-safe: ticks come from a loop, commands and control from workers."""
 
-    def __init__(
-        self,
-        config: LiveConfig,
-        sim_config: SimConfig | None = None,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
+    def __init__(self, config: LiveConfig, sim_config: SimConfig | None = None) -> None:
         if config.task not in TASKS:
             raise ValueError(f"unknown task {config.task!r}; known: {', '.join(TASKS)}")
         if not config.speed > 0:
             raise ValueError(f"speed must be > 0, got {config.speed}")
         self.config = config
         self.sim_config = sim_config or SimConfig()
-        self._clock = clock
         self._lock = threading.Lock()
         self._sim = SimStepper(config.task, self.sim_config, seed=config.seed)
         self._seed = config.seed
-        self._command: tuple[float, float, float] | None = None  # v, omega, wall time
+        self._command: tuple[float, float, float] | None = None  # v, omega, sim time
         self._pending: list[tuple[str, Message]] = []
         self.paused = False
+        #: Services the clock waits for (`wait_for`) before it starts.
+        self.waiting: set[str] = set()
+        self._wait_until = 0.0
         self.ticks = 0
         self.stale_commands = 0
         self._episode_event("episode_start")
@@ -68,9 +73,30 @@ class LiveSim:
         """Wall seconds between ticks."""
         return self._sim.world.config.dt / self.config.speed
 
+    def wait_for(self, services: Iterable[str], timeout: float, now: float) -> None:
+        """Hold the clock (paused) until every one of `services` is alive, or `timeout` s.
+
+        A simulated trial should start with the robot's perception, policy, limiter and
+        recorder serving, as the lockstep runner's does, not seconds into the episode
+        while they are still loading. The clock is published paused meanwhile.
+        """
+        with self._lock:
+            self.waiting = set(services)
+            self._wait_until = now + timeout
+            self.paused = bool(self.waiting)
+
+    def on_alive(self, service: str, alive: bool) -> None:
+        """A liveliness change of `service` (node.watch_alive)."""
+        with self._lock:
+            if alive and service in self.waiting:
+                self.waiting.discard(service)
+                if not self.waiting:
+                    log.info("sim: the stack is up, the clock starts")
+                    self.paused = False
+
     def on_base_cmd(self, twist: Twist) -> None:
         with self._lock:
-            self._command = (twist.v, twist.omega, self._clock())
+            self._command = (twist.v, twist.omega, self._sim.now)
 
     def _base_command(self, pilot: Twist | None) -> tuple[float, float]:
         if self.config.drive == "pilot":
@@ -78,7 +104,8 @@ class LiveSim:
         if self._command is None:
             return 0.0, 0.0
         v, omega, received = self._command
-        if self._clock() - received > self.config.command_timeout:
+        # In sim time: a dead limiter stops the base after the same sim time at any speed.
+        if self._sim.now - received > self.config.command_timeout + 1e-9:
             self.stale_commands += 1
             return 0.0, 0.0
         return v, omega
@@ -95,10 +122,33 @@ class LiveSim:
             )
         )
 
-    def tick(self) -> list[tuple[str, Message]]:
-        """One step: the messages to publish now, in order."""
+    def clock(self) -> Clock:
+        """The stack clock at the current state (what `tick` publishes first)."""
+        return Clock(
+            header=Header(stamp=self._sim.now, frame="sim"),
+            speed=self.config.speed,
+            period=self._sim.world.config.dt,
+            paused=self.paused,
+        )
+
+    def tick(self, now: float = 0.0) -> list[tuple[str, Message]]:
+        """One step: the messages to publish now, in order, the clock first.
+
+        `now` (monotonic) only ends a `wait_for` that has timed out.
+        """
         with self._lock:
-            out, self._pending = self._pending, []
+            if self.waiting and now >= self._wait_until:
+                log.warning(
+                    "sim: still no %s after waiting; the clock starts without them",
+                    ", ".join(sorted(self.waiting)),
+                )
+                self.waiting.clear()
+                self.paused = False
+            out: list[tuple[str, Message]] = [("clock", self.clock())]
+            if self.waiting:
+                return out  # the episode's start too waits: the recorder may be loading
+            out += self._pending
+            self._pending = []
             if self.paused:
                 return out
             obs = self._sim.observe()
@@ -113,8 +163,7 @@ class LiveSim:
                 pilot, selection = self._sim.pilot_act()
                 if self.config.pilot_commands:
                     out.append(("pilot/cmd_vel", pilot))
-                if selection is not None:
-                    out.append(("pilot/target", selection))
+                out.append(("pilot/target", selection))
             self._sim.advance(*self._base_command(pilot))
             self.ticks += 1
             if self._sim.done:
@@ -132,6 +181,7 @@ class LiveSim:
                 self.paused = True
             elif op == "resume":
                 self.paused = False
+                self.waiting.clear()  # an operator's resume does not wait any longer
             elif op == "reset":
                 task = request.get("task", self._sim.task)
                 seed = request.get("seed", self._seed)
@@ -140,10 +190,13 @@ class LiveSim:
                 if not isinstance(seed, int) or isinstance(seed, bool):
                     raise ValueError(f"seed must be an integer, got {seed!r}")
                 self._seed = seed
+                # The clock runs on from where it stood: one time line per sim process.
+                resumed_at = self._sim.now + self._sim.world.config.dt
                 self._sim = SimStepper(task, self.sim_config, seed=seed)
+                self._sim.clock_offset = resumed_at
                 self._command = None
                 self._pending.append(
-                    ("trial/event", TrialEvent(header=Header(stamp=0.0), kind="reset"))
+                    ("trial/event", TrialEvent(header=Header(stamp=resumed_at), kind="reset"))
                 )
                 self._episode_event("episode_start")
             elif op == "speed":
@@ -169,6 +222,7 @@ class LiveSim:
             "episode": self._sim.episode,
             "sim_time": round(self._sim.now, 3),
             "paused": self.paused,
+            "waiting_for": sorted(self.waiting),
             "speed": self.config.speed,
             "drive": self.config.drive,
             "pilot_commands": self.config.pilot and self.config.pilot_commands,

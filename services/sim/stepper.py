@@ -83,6 +83,7 @@ class SimStepper:
         )
         self.last_action: PilotAction | None = None
         self._target_sent: int | None = None
+        self._chosen_at: float | None = None  # stamp of the pilot's standing choice
         self.new_episode()
 
     @property
@@ -103,6 +104,7 @@ class SimStepper:
         self.pilot.reset(state, seed=stream_seed(self.seed, self.episode, "pilot"))
         self.last_action = None
         self._target_sent = None
+        self._chosen_at = None
 
     @property
     def done(self) -> bool:
@@ -135,27 +137,32 @@ class SimStepper:
             truth=truth,
         )
 
-    def pilot_act(self) -> tuple[Twist, TargetSelection | None]:
-        """The expert's command on the current state, and its target choice when it changed.
+    def pilot_act(self) -> tuple[Twist, TargetSelection]:
+        """The expert's command on the current state, and its target choice.
 
         The target goes out as a point in the robot frame, as a pilot clicking
         on the person in the camera image would give it; never as a truth id,
-        which means nothing to a tracker.
+        which means nothing to a tracker. It goes out every tick: a new choice
+        when the pilot changes its mind, else a refresh of the standing one
+        (same `chosen_at`) with where that person is now, so that a perception
+        joining late learns the target, not where it stood when chosen.
         """
         state = self.world.state
         action = self.pilot.act(state)
         self.last_action = action
         stamp = self.now
         twist = Twist(header=Header(stamp=stamp), v=action.v, omega=action.omega, source="pilot")
-        selection = None
-        if action.target_id != self._target_sent:
+        if action.target_id != self._target_sent or self._chosen_at is None:
             self._target_sent = action.target_id
-            person = None if action.target_id is None else state.person(action.target_id)
-            if person is None:
-                selection = TargetSelection(header=Header(stamp=stamp))
-            else:
-                x, y = to_robot_frame(state.robot, person.x, person.y)
-                selection = TargetSelection(header=Header(stamp=stamp), x=x, y=y)
+            self._chosen_at = stamp
+        person = None if action.target_id is None else state.person(action.target_id)
+        if person is None:
+            selection = TargetSelection(header=Header(stamp=stamp), chosen_at=self._chosen_at)
+        else:
+            x, y = to_robot_frame(state.robot, person.x, person.y)
+            selection = TargetSelection(
+                header=Header(stamp=stamp), x=x, y=y, chosen_at=self._chosen_at
+            )
         return twist, selection
 
     def advance(self, v: float, omega: float) -> None:
