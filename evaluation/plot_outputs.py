@@ -21,11 +21,15 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from evaluation.table1 import LABELS, LEARNED, artifact_dir
+from schemas.errors import SchemaError
+
+if TYPE_CHECKING:  # mcap loads with the data, not with the CLI
+    from schemas.mcap_io import OnError
 
 #: |ω| above this counts as a large turn rate (the paper: GBR "does not use large
 #: angular velocities").
@@ -47,15 +51,23 @@ def describe(values: np.ndarray) -> dict[str, float]:
 
 
 def collect_outputs(
-    task: str, data: Sequence[Path], artifacts: Path, policies: Sequence[str]
+    task: str,
+    data: Sequence[Path],
+    artifacts: Path,
+    policies: Sequence[str],
+    *,
+    errors: OnError = "skip",
 ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, Any]]:
-    """(demonstrated (N, 2), predicted per policy, info) on the test episodes."""
+    """(demonstrated (N, 2), predicted per policy, info) on the test episodes.
+
+    `errors`: skip and count undecodable records of `data` (info["rejected"]), or raise.
+    """
     from services.policy.artifact import read_manifest
     from services.policy.dataset import load_dataset
     from services.policy.registry import load_artifact
     from services.policy.train import split_of
 
-    dataset = load_dataset(list(data))
+    dataset = load_dataset(list(data), errors=errors)
     test_keys: tuple[str, ...] | None = None
     predicted: dict[str, np.ndarray] = {}
     hashes: dict[str, str] = {}
@@ -75,7 +87,12 @@ def collect_outputs(
         policy = load_artifact(path)
         predicted[name] = np.concatenate([policy.predict(e.tracks) for e in episodes])
         hashes[name] = policy.artifact
-    info = {"dataset": dataset.hash, "test_episodes": list(test_keys or ()), "artifacts": hashes}
+    info = {
+        "dataset": dataset.hash,
+        "test_episodes": list(test_keys or ()),
+        "artifacts": hashes,
+        "rejected": dict(sorted(dataset.rejected.items())),
+    }
     return demonstrated, predicted, info
 
 
@@ -124,16 +141,26 @@ def add_plot_outputs_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", default=",".join(LEARNED), help="comma-separated")
     parser.add_argument("--out", type=Path, default=None, help="PNG (results/fig5/<task>.png)")
     parser.add_argument("--max-points", type=int, default=4000, help="steps drawn per panel")
+    parser.add_argument(
+        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
+    )
 
 
 def plot_outputs_main(ns: argparse.Namespace) -> int:
+    from schemas.mcap_io import rejections_line
     from services.policy.artifact import ArtifactError
 
     policies = [p.strip() for p in ns.policies.split(",") if p.strip()]
     out = ns.out or Path("results/fig5") / f"{ns.task}.png"
     try:
-        demonstrated, predicted, info = collect_outputs(ns.task, ns.data, ns.artifacts, policies)
-    except (ArtifactError, ValueError, KeyError, OSError) as exc:
+        demonstrated, predicted, info = collect_outputs(
+            ns.task,
+            ns.data,
+            ns.artifacts,
+            policies,
+            errors="raise" if ns.strict else "skip",
+        )
+    except (ArtifactError, SchemaError, ValueError, KeyError, OSError) as exc:
         print(f"telesocial plot-outputs: {exc}", file=sys.stderr)
         return 2
     steps = len(demonstrated)
@@ -164,5 +191,8 @@ def plot_outputs_main(ns: argparse.Namespace) -> int:
         **info,
     }
     out.with_suffix(".json").write_text(json.dumps(stats, indent=2) + "\n")
-    print(f"plot-outputs {ns.task}: wrote {out} and its .json ({steps} test steps)")
+    print(
+        f"plot-outputs {ns.task}: wrote {out} and its .json ({steps} test steps); "
+        f"{rejections_line(info['rejected'])}"
+    )
     return 0

@@ -40,7 +40,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from schemas.mcap_io import McapReader
+from schemas.errors import SchemaError
+from schemas.mcap_io import McapReader, rejections_line
 from schemas.messages import Detections, Message, SimTruth, Tracks, TrialEvent, Twist
 from services.sim.sensors import RgbdConfig
 from services.sim.state import RobotState
@@ -111,6 +112,8 @@ class RenderOptions:
     fov_range: float = RgbdConfig().range_max
     #: Only this robot's channels, for a file that holds several.
     robot: str | None = None
+    #: Fail on an undecodable record instead of skipping (and counting) it.
+    strict: bool = False
 
 
 @dataclass(frozen=True)
@@ -148,7 +151,8 @@ class RenderSummary:
     start: float
     end: float
     counts: dict[str, int]
-    rejected: int
+    #: Undecodable records skipped, per topic.
+    rejected: dict[str, int]
     view: View
     seconds: float
     frames_dir: Path | None = None
@@ -158,7 +162,7 @@ class RenderSummary:
         return (
             f"render: {self.frames} frames, t {self.start:.1f}-{self.end:.1f} s,"
             f" episodes {_ranges(self.episodes)} -> {self.out} in {self.seconds:.1f} s"
-            f" ({shown}{f'; {self.rejected} bad records skipped' if self.rejected else ''})"
+            f" ({shown}); {rejections_line(self.rejected)}"
         )
 
 
@@ -182,13 +186,15 @@ class _Timeline:
         return self.messages[k]
 
 
-def load(path: str | Path, robot: str | None = None) -> tuple[dict[str, list[Message]], int]:
-    """Every message of the rendered topics, by topic; and how many bad records were skipped."""
+def load(
+    path: str | Path, robot: str | None = None, strict: bool = False
+) -> tuple[dict[str, list[Message]], dict[str, int]]:
+    """Every message of the rendered topics, by topic; and the bad records skipped, by topic."""
     by_topic: dict[str, list[Message]] = {t: [] for t in TOPICS}
-    with McapReader(path, errors="skip") as reader:
+    with McapReader(path, errors="raise" if strict else "skip") as reader:
         for recorded in reader.iter(TOPICS, robot=robot):
             by_topic[recorded.topic].append(recorded.message)
-        return by_topic, reader.rejected
+        return by_topic, dict(sorted(reader.rejected_by_topic.items()))
 
 
 def _bounds(truths: Sequence[SimTruth], room: tuple[float, float]) -> tuple[float, ...]:
@@ -514,7 +520,7 @@ def render(
     if opt.fps <= 0 or opt.size < 64:
         raise ValueError("fps must be > 0 and size >= 64 pixels")
     started = time.monotonic()
-    by_topic, rejected = load(source, opt.robot)
+    by_topic, rejected = load(source, opt.robot, opt.strict)
     all_truth: list[SimTruth] = sorted(by_topic["sim/truth"], key=lambda m: m.header.stamp)  # type: ignore[arg-type, attr-defined]
     if not all_truth:
         raise ValueError(f"{source} has no sim/truth messages: no robot pose to draw with")
@@ -586,6 +592,7 @@ def render_main(ns: argparse.Namespace) -> int:
         size=ns.size,
         frames_dir=None if ns.frames is None else Path(ns.frames),
         room=None if ns.room is None else tuple(ns.room),
+        strict=getattr(ns, "strict", False),
     )
     last = [0.0]
     tty = sys.stderr.isatty()
@@ -601,7 +608,7 @@ def render_main(ns: argparse.Namespace) -> int:
 
     try:
         summary = render(ns.file, ns.out, options, progress)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, SchemaError) as exc:
         print(f"telesocial render: {exc}", file=sys.stderr)
         return 1
     print(summary.line())

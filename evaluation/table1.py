@@ -30,7 +30,12 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+from schemas.errors import SchemaError
+
+if TYPE_CHECKING:  # mcap loads with the data, not with the CLI
+    from schemas.mcap_io import OnError
 
 LEARNED: tuple[str, ...] = ("gbr", "lstm", "conv", "dbsoc")
 LABELS = {
@@ -80,16 +85,20 @@ def run_task(
     train_overrides: dict[str, Any],
     log: Any,
     command: str = "",
+    errors: OnError = "skip",
 ) -> dict[str, Any]:
     """Train (or reuse) every policy of one task; their metrics and training times.
-    `command` (this table's command line) is what the artifacts it trains record."""
+    `command` (this table's command line) is what the artifacts it trains record;
+    `errors`, what reading the data does with an undecodable record (skip or raise)."""
+    from schemas.mcap_io import rejections_line
     from services.policy.dataset import load_dataset
     from services.policy.registry import create
     from services.policy.train import evaluate, split_of, train_policy
     from services.policy.training import TrainConfig
     from telesocial.config import from_dict
 
-    dataset = load_dataset(list(data))
+    dataset = load_dataset(list(data), errors=errors)
+    log(f"table1 {task}: {rejections_line(dataset.rejected)}")
     settings = from_dict(TrainConfig, {"seed": seed, **train_overrides})
     out: dict[str, Any] = {"dataset": dataset.describe(), "policies": {}}
     split = None
@@ -243,6 +252,9 @@ def add_table1_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=None, help="epoch cap per policy (30)")
     parser.add_argument("--max-minutes", type=float, default=None, help="time cap per policy")
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument(
+        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
+    )
 
 
 def table1_main(ns: argparse.Namespace) -> int:
@@ -279,8 +291,9 @@ def table1_main(ns: argparse.Namespace) -> int:
                 train_overrides=overrides,
                 log=log,
                 command=getattr(ns, "command_line", ""),
+                errors="raise" if ns.strict else "skip",
             )
-    except (ValueError, OSError) as exc:
+    except (SchemaError, ValueError, OSError) as exc:
         print(f"telesocial table1: {exc}", file=sys.stderr)
         return 2
     checked = claims(results)

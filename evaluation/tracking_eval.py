@@ -89,6 +89,8 @@ class Recording:
     sensors: SensorConfig = field(default_factory=lambda: _sensor_config())
     person_radius: float = 0.25
     metadata: dict[str, str] = field(default_factory=dict)
+    #: Undecodable records skipped while loading, per topic.
+    rejected: dict[str, int] = field(default_factory=dict)
 
 
 _TOPICS = {
@@ -101,14 +103,18 @@ _TOPICS = {
 }
 
 
-def load_recording(path: str | Path) -> Recording:
-    """The ticks of an MCAP recording, grouped by header stamp, and its sim config."""
+def load_recording(path: str | Path, *, strict: bool = False) -> Recording:
+    """The ticks of an MCAP recording, grouped by header stamp, and its sim config.
+
+    Undecodable records are skipped and counted (`Recording.rejected`); with
+    `strict`, the first one raises SchemaError.
+    """
     from schemas.mcap_io import McapReader
     from services.sim.stepper import SimConfig
     from telesocial.config import from_dict
 
     ticks: dict[float, Tick] = {}
-    with McapReader(path) as reader:
+    with McapReader(path, errors="raise" if strict else "skip") as reader:
         metadata: dict[str, str] = {}
         for record in reader.summary()["metadata"]:
             if record["name"] == "telesocial":
@@ -120,6 +126,7 @@ def load_recording(path: str | Path) -> Recording:
             if tick is None:
                 tick = ticks[stamp] = Tick(stamp)
             setattr(tick, _TOPICS[recorded.topic], message)
+        rejected = dict(sorted(reader.rejected_by_topic.items()))
     config = SimConfig()
     if "sim_config" in metadata:
         config = from_dict(SimConfig, json.loads(metadata["sim_config"]))
@@ -128,6 +135,7 @@ def load_recording(path: str | Path) -> Recording:
         sensors=config.sensors,
         person_radius=config.world.person_radius,
         metadata=metadata,
+        rejected=rejected,
     )
 
 
@@ -398,6 +406,9 @@ def add_eval_tracking_args(parser: argparse.ArgumentParser) -> None:
         " (re-run offline on the file's sensor frames); default: recorded",
     )
     parser.add_argument("--json", type=Path, help="also write the scores here as JSON")
+    parser.add_argument(
+        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
+    )
 
 
 def eval_tracking_main(ns: argparse.Namespace) -> int:
@@ -410,9 +421,12 @@ def eval_tracking_main(ns: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    from schemas.errors import SchemaError
+    from schemas.mcap_io import rejections_line
+
     try:
-        recording = load_recording(ns.recording)
-    except (OSError, ValueError) as exc:
+        recording = load_recording(ns.recording, strict=getattr(ns, "strict", False))
+    except (OSError, ValueError, SchemaError) as exc:
         print(f"telesocial eval-tracking: {ns.recording}: {exc}", file=sys.stderr)
         return 2
     if not any(t.truth is not None for t in recording.ticks):
@@ -427,10 +441,12 @@ def eval_tracking_main(ns: argparse.Namespace) -> int:
         return 2
     scores = evaluate(recording, names)
     print(table(scores, str(ns.recording)))
+    print(f"\n{ns.recording}: {rejections_line(recording.rejected)}\n")
     result = {
         "recording": str(ns.recording),
         "gate_m": GATE,
         "scores": [s.as_dict() for s in scores],
+        "rejected": recording.rejected,
     }
     print(_dumps(result))
     if ns.json is not None:

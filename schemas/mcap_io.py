@@ -19,7 +19,7 @@ import os
 import struct
 import threading
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from typing import IO, Any, BinaryIO, Literal
@@ -488,17 +488,19 @@ def _scan(stream: IO[bytes]) -> _Linear:
 class McapReader:
     """Reads a telesocial MCAP back into typed messages (a context manager).
 
-    `errors="raise"` (the default) turns the first record that does not decode
-    into a SchemaError naming the topic, log time and field; `errors="skip"`
-    drops such records and counts them in `rejected` / `rejected_by_topic`,
-    the way a service counts bad input and keeps going.
+    `errors="skip"` (the default) drops records that do not decode and counts
+    them in `rejected` / `rejected_by_topic`, the way a service counts bad
+    input and keeps going: the recorder keeps raw bytes, so one bad message on
+    the wire is one bad record, and it must not cost the analysis of the whole
+    file. `errors="raise"` (a reader's `--strict`) turns the first such record
+    into a SchemaError naming the topic, log time and field.
 
     A file with a summary is read by seeking (only the chunks of the wanted
     topics and times). A non-seekable stream, or a recording cut off by a
     crash, is scanned once into memory; `truncated` tells the latter.
     """
 
-    def __init__(self, source: Source, *, errors: OnError = "raise") -> None:
+    def __init__(self, source: Source, *, errors: OnError = "skip") -> None:
         if errors not in ("raise", "skip"):
             raise ValueError(f"errors must be 'raise' or 'skip', not {errors!r}")
         self.errors: OnError = errors
@@ -734,6 +736,36 @@ def _channel_filter(topics: Iterable[str] | None, robot: str | None) -> Callable
     return keep
 
 
+class MessageStream(Iterator[RecordedMessage]):
+    """What `read_messages` returns: the messages, and what was skipped on the way.
+
+    `rejected_by_topic` counts, per relative topic, the records that did not
+    decode (with `errors="skip"`); read it after the iteration. The file is
+    closed when the iteration ends or the stream is discarded.
+    """
+
+    def __init__(self, reader: McapReader, messages: Iterator[RecordedMessage]) -> None:
+        self._reader = reader
+        self._messages = _closing(reader, messages)
+
+    def __iter__(self) -> MessageStream:
+        return self
+
+    def __next__(self) -> RecordedMessage:
+        return next(self._messages)
+
+    @property
+    def rejected(self) -> int:
+        return self._reader.rejected
+
+    @property
+    def rejected_by_topic(self) -> Counter[str]:
+        return self._reader.rejected_by_topic
+
+    def close(self) -> None:
+        self._messages.close()
+
+
 def read_messages(
     source: Source,
     topics: Iterable[str] | None = None,
@@ -741,13 +773,12 @@ def read_messages(
     robot: str | None = None,
     start: float | None = None,
     end: float | None = None,
-    errors: OnError = "raise",
-) -> Iterator[RecordedMessage]:
+    errors: OnError = "skip",
+) -> MessageStream:
     """Decoded messages of a recording in log-time order; see `McapReader.iter`.
 
-    With `errors="skip"` use `McapReader` directly to see how many were skipped.
-    The source is opened now (a missing file fails here) and closed when the
-    iteration ends or the iterator is discarded.
+    Undecodable records are skipped and counted (`MessageStream.rejected_by_topic`)
+    unless `errors="raise"`. The source is opened now (a missing file fails here).
     """
     reader = McapReader(source, errors=errors)
     try:
@@ -755,32 +786,54 @@ def read_messages(
     except BaseException:
         reader.close()
         raise
-    return _closing(reader, messages)
+    return MessageStream(reader, messages)
 
 
-def _closing(reader: McapReader, messages: Iterator[RecordedMessage]) -> Iterator[RecordedMessage]:
+def _closing(
+    reader: McapReader, messages: Iterator[RecordedMessage]
+) -> Generator[RecordedMessage, None, None]:
     with reader:
         yield from messages
 
 
+class TopicMessages(dict[str, list[RecordedMessage]]):
+    """`read_by_topic`'s result: messages by relative topic, and the records skipped."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rejected_by_topic: Counter[str] = Counter()
+
+
 def read_by_topic(
     source: Source, topics: Iterable[str] | None = None, **kwargs: Any
-) -> dict[str, list[RecordedMessage]]:
+) -> TopicMessages:
     """Messages grouped by relative topic name, each list in log-time order.
 
     A file holding several robots needs `robot=`: merging two robots' streams
     under one topic name would silently mix them, so that raises ValueError.
     """
-    out: dict[str, list[RecordedMessage]] = {}
+    out = TopicMessages()
     keys: dict[str, str] = {}
-    for recorded in read_messages(source, topics, **kwargs):
+    stream = read_messages(source, topics, **kwargs)
+    for recorded in stream:
         if keys.setdefault(recorded.topic, recorded.key) != recorded.key:
+            stream.close()
             raise ValueError(
                 f"topic {recorded.topic} is in several robots ({keys[recorded.topic]},"
                 f" {recorded.key}); pass robot="
             )
         out.setdefault(recorded.topic, []).append(recorded)
+    out.rejected_by_topic.update(stream.rejected_by_topic)
     return out
+
+
+def rejections_line(rejected_by_topic: Counter[str] | dict[str, int]) -> str:
+    """One line for a reader's summary: how many undecodable records were skipped, where."""
+    total = sum(rejected_by_topic.values())
+    if not total:
+        return "no undecodable messages"
+    where = ", ".join(f"{topic} {n}" for topic, n in sorted(rejected_by_topic.items()) if n)
+    return f"skipped {total} undecodable message{'s' * (total != 1)} ({where}); --strict fails"
 
 
 def summarize(source: Source) -> dict[str, Any]:

@@ -136,10 +136,10 @@ def cmd_schemas(ns: argparse.Namespace) -> int:
 
 
 def cmd_topics(_ns: argparse.Namespace) -> int:
-    print(f"{'KEY (under <robot>/)':<24} {'TYPE':<28} {'QOS':<18} RATE")
+    print(f"{'KEY (under <robot>/)':<24} {'TYPE':<28} {'KIND':<7} {'QOS':<18} RATE")
     for t in TOPICS.values():
         qos = t.qos.priority + (" express" if t.qos.express else "")
-        print(f"{t.name:<24} {t.type.schema_name:<28} {qos:<18} {t.rate}")
+        print(f"{t.name:<24} {t.type.schema_name:<28} {t.kind:<7} {qos:<18} {t.rate}")
     print("\nqueryables: " + ", ".join(QUERYABLES) + "; node/<service>/stats")
     return 0
 
@@ -295,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar=("W", "D"),
         help="room width and depth, m (default: as sim/truth says)",
+    )
+    render.add_argument(
+        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
     )
     render.set_defaults(func=cmd_render)
     return parser

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from schemas import Header, Twist, encode
+from schemas import MESSAGE_TYPES, Header, Twist, encode
 from telesocial.monitor import TopModel, render_top
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
@@ -41,6 +41,11 @@ def test_topics_lists_the_table() -> None:
     out = telesocial("topics").stdout
     assert "perception/tracks" in out and "telesocial.Tracks" in out
     assert "policy/control" in out
+    kinds = {
+        line.split()[0]: line.split()[2] for line in out.splitlines()[1:] if "telesocial." in line
+    }
+    assert kinds["pilot/target"] == kinds["clock"] == "state"
+    assert kinds["sensors/laser"] == "stream"
 
 
 def test_light_commands_do_not_import_torch_and_train_has_its_own_flags() -> None:
@@ -69,7 +74,7 @@ def test_schemas_exports_one_json_schema_per_type(tmp_path: Path) -> None:
     result = telesocial("schemas", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     files = sorted(tmp_path.glob("*.json"))
-    assert len(files) == 11
+    assert [f.stem for f in files] == sorted(MESSAGE_TYPES)
     doc = json.loads((tmp_path / "telesocial.Twist.json").read_text())
     assert doc["$id"] == "telesocial.Twist"
 

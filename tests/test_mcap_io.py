@@ -26,6 +26,7 @@ from schemas.mcap_io import (
     RecordedMessage,
     read_by_topic,
     read_messages,
+    rejections_line,
     summarize,
 )
 from schemas.messages import Header, Message, Odometry, Tracks, TrialEvent, Twist
@@ -106,13 +107,14 @@ class ReadOnlyPipe(io.RawIOBase):
 
 
 def test_round_trip_of_many_messages_over_every_topic(tmp_path: Path) -> None:
-    messages = sample_recording(600)
+    per_topic = 40
+    messages = sample_recording(per_topic * len(TOPICS))
     path = tmp_path / "run.mcap"
     with McapWriter(path, chunk_size=4096) as writer:
         for name, message in messages:
             writer.write(name, message)
-        assert writer.message_count == 600
-        assert writer.counts == {name: 40 for name in TOPICS}
+        assert writer.message_count == per_topic * len(TOPICS)
+        assert writer.counts == {name: per_topic for name in TOPICS}
     read = list(read_messages(path))
     assert [(r.topic, r.message) for r in read] == messages
     assert all(r.key == f"robot/{r.topic}" for r in read)
@@ -206,7 +208,8 @@ def test_topic_filter_uses_relative_names(recording: bytes) -> None:
 
 def test_topic_filter_on_a_stream_that_cannot_seek(recording: bytes) -> None:
     read = list(read_messages(ReadOnlyPipe(recording), ["sim/truth"]))  # type: ignore[arg-type]
-    assert [r.topic for r in read] == ["sim/truth"] * 10
+    expected = sum(1 for name, _ in sample_recording(150) if name == "sim/truth")
+    assert expected >= 9 and [r.topic for r in read] == ["sim/truth"] * expected
 
 
 def test_start_is_inclusive_and_end_exclusive(recording: bytes) -> None:
@@ -534,20 +537,20 @@ def test_a_bad_record_raises_naming_topic_log_time_and_field() -> None:
     data = recording_with_bad_records()
     seen: list[RecordedMessage] = []
     with pytest.raises(SchemaError) as caught:
-        seen.extend(read_messages(io.BytesIO(data)))
+        seen.extend(read_messages(io.BytesIO(data), errors="raise"))
     assert len(seen) == 4  # everything before the first bad record, at 3.5 s
     text = str(caught.value)
     assert "robot/base/odom" in text and "3.500000000 s" in text
     assert caught.value.type_name == "telesocial.Odometry"
     # The second bad record names its field.
     with pytest.raises(SchemaError) as caught:
-        list(read_messages(io.BytesIO(data), start=4.0))
+        list(read_messages(io.BytesIO(data), start=4.0, errors="raise"))
     assert caught.value.field == "header.stamp"
     assert "5.500000000 s" in str(caught.value)
 
 
 def test_skip_drops_bad_records_and_counts_them() -> None:
-    with McapReader(io.BytesIO(recording_with_bad_records()), errors="skip") as reader:
+    with McapReader(io.BytesIO(recording_with_bad_records())) as reader:  # skip: the default
         read = list(reader.iter())
         assert [r.message.x for r in read] == list(range(10))
         assert reader.rejected == 3
@@ -556,8 +559,16 @@ def test_skip_drops_bad_records_and_counts_them() -> None:
         # A second pass counts again: the counter is per reader, over all its passes.
         assert len(list(reader.iter(start=5.0))) == 5
         assert reader.rejected == 5
-    skipped = list(read_messages(io.BytesIO(recording_with_bad_records()), errors="skip"))
-    assert len(skipped) == 10
+    stream = read_messages(io.BytesIO(recording_with_bad_records()))
+    assert len(list(stream)) == 10
+    assert stream.rejected_by_topic == {"base/odom": 3}
+    by_topic = read_by_topic(io.BytesIO(recording_with_bad_records()))
+    assert len(by_topic["base/odom"]) == 10
+    assert by_topic.rejected_by_topic == {"base/odom": 3}
+    assert rejections_line(by_topic.rejected_by_topic) == (
+        "skipped 3 undecodable messages (base/odom 3); --strict fails"
+    )
+    assert rejections_line({}) == "no undecodable messages"
     with pytest.raises(ValueError, match="errors"):
         McapReader(io.BytesIO(recording_with_bad_records()), errors="ignore")  # type: ignore[arg-type]
 
@@ -575,12 +586,12 @@ def test_channels_a_telesocial_type_cannot_decode() -> None:
     writer.finish()
     data = buf.getvalue()
     with pytest.raises(SchemaError, match="has no schema"):
-        list(read_messages(io.BytesIO(data)))
+        list(read_messages(io.BytesIO(data), errors="raise"))
     with pytest.raises(SchemaError, match="not json"):
-        list(read_messages(io.BytesIO(data), ["other/cbor"]))
+        list(read_messages(io.BytesIO(data), ["other/cbor"], errors="raise"))
     with pytest.raises(SchemaError, match="unknown schema"):
-        list(read_messages(io.BytesIO(data), ["other/thing"]))
-    with McapReader(io.BytesIO(data), errors="skip") as reader:
+        list(read_messages(io.BytesIO(data), ["other/thing"], errors="raise"))
+    with McapReader(io.BytesIO(data)) as reader:
         assert list(reader.iter()) == []
         assert reader.rejected == 3
 
