@@ -6,10 +6,13 @@ recording holds one time base and anything that joins messages by stamp
 (schemas.messages.Clock, as ROS's `/clock`); the mode says how a node uses it:
 
 - `sim`: stamps are the newest clock message's sim time (0.0 before the first
-  one, as ROS's `use_sim_time`); time does not move between two clock
-  messages, so the stack's stamps are the simulator's ticks. Timing
-  (freshness, ramps) runs on the same sim time, which is what makes
-  `--speed 10` run the whole stack ten times faster alike.
+  one, as ROS's `use_sim_time`), so the stack's stamps are the simulator's
+  ticks. Timing (freshness, ramps) runs on sim time too, which is what makes
+  `--speed 10` run the whole stack ten times faster alike; between two clock
+  messages it moves on at the clock's speed, up to one period past the
+  newest, so a command that arrives mid-tick is ramped towards at once, not
+  held until the next tick (a step clock would add a tick of delay to the
+  control path), and a stopped simulator still stops it.
 - `wall`: stamps are `time.time()`; timing is `time.monotonic()` (an NTP
   step must not make a stale command look fresh).
 - `auto`: stamps as `sim` once a clock message has been heard, as `wall`
@@ -97,11 +100,19 @@ class StackClock:
         return self._wall()
 
     def timing(self) -> float:
-        """Seconds for freshness and ramps: sim time in sim mode, monotonic otherwise."""
-        if self.mode == "sim":
-            sim = self._sim
-            return 0.0 if sim is None else sim
-        return self._monotonic()
+        """Seconds for freshness and ramps: sim time in sim mode, monotonic otherwise.
+
+        In sim mode it runs on from the newest tick at the clock's speed, for at most
+        one period (the next tick is due then), and stands still while paused.
+        """
+        if self.mode != "sim":
+            return self._monotonic()
+        with self._lock:
+            sim, moved = self._sim, self._moved
+            if sim is None or moved is None or self.paused:
+                return 0.0 if sim is None else sim
+            ahead = (self._monotonic() - moved) * self.speed
+            return sim + min(max(ahead, 0.0), self.period)
 
     def age(self) -> float:
         """Wall seconds since sim time last moved (inf before it ever did; 0 in wall mode)."""

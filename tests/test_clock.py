@@ -26,9 +26,15 @@ def test_sim_mode_stamps_and_times_with_the_newest_clock_message() -> None:
     assert clock.now() == 0.0 and clock.timing() == 0.0  # before the first tick, as ROS
     assert clock.age() == float("inf")  # never moved: the watchdog sees a dead clock
     clock.on_clock(tick(12.3))
+    assert clock.now() == clock.timing() == 12.3
     mono.now += 0.05
-    assert clock.now() == clock.timing() == 12.3  # no wall time leaks into a stamp
+    assert clock.now() == 12.3  # no wall time leaks into a stamp
+    # Timing runs on between ticks at the clock's speed, one period at most.
+    assert clock.timing() == pytest.approx(12.35)
     assert clock.age() == pytest.approx(0.05)
+    mono.now += 0.5
+    assert clock.timing() == pytest.approx(12.4)  # a dead sim stops it a tick on
+    mono.now -= 0.5
     clock.on_clock(tick(12.3, paused=True))  # the same time again: not moved
     mono.now += 1.0
     assert clock.age() == pytest.approx(1.05) and clock.paused
@@ -51,10 +57,15 @@ def test_auto_mode_stamps_in_sim_time_once_heard_but_times_on_the_monotonic_cloc
     assert clock.timing() == 1858.0  # one freshness check never mixes two clocks
 
 
-def test_wall_period_follows_the_sims_speed() -> None:
-    clock = StackClock("sim")
+def test_wall_period_and_timing_follow_the_sims_speed() -> None:
+    mono = Fake(0.0)
+    clock = StackClock("sim", monotonic=mono)
     clock.on_clock(tick(1.0, speed=10.0))
     assert clock.wall_period(0.05) == pytest.approx(0.005)
+    mono.now += 0.004
+    assert clock.timing() == pytest.approx(1.04)
+    clock.on_clock(tick(1.0, speed=10.0, paused=True))
+    assert clock.timing() == 1.0  # paused: it stands
     assert StackClock("wall").wall_period(0.05) == 0.05
 
 

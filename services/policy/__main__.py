@@ -38,7 +38,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from schemas.messages import Tracks
+import numpy as np
+
+from schemas.messages import Header, Tracks
 from services.policy.base import Policy
 from services.policy.catalog import LoadError, Spec, catalog, identify, load_policy, parse_spec
 from services.policy.registry import create
@@ -129,6 +131,24 @@ def initial_policy(config: PolicyServiceConfig) -> tuple[Policy, str]:
         return create("hardcoded"), f"start with {config.spec} failed, running hardcoded: {exc}"
 
 
+#: Calls of `act` before the service says it is serving: torch's first calls are slow.
+WARMUP_CALLS = 3
+
+
+def warm_up(policy: Policy) -> None:
+    """Run the policy a few times on an empty scene (the switcher resets it after), and
+    the status's percentiles once.
+
+    First calls allocate and initialise: DBSoC's first `act` took 48 ms and numpy's
+    first percentile 19-24 ms here (against ~2 ms and 0.3 ms after), and under load at
+    `--speed 5` the first tick stalled the policy 140 ms, 7 ticks. Paid at start, before
+    the service says it is serving, not on the robot's first ticks.
+    """
+    for _ in range(WARMUP_CALLS):
+        policy.act(Tracks(header=Header()))
+    np.percentile(np.zeros(2), [50, 99])
+
+
 class PolicyService:
     """The switcher wired to a node. One lock keeps publications in tick order."""
 
@@ -136,6 +156,7 @@ class PolicyService:
         self.node = node
         self.config = config
         policy, error = initial_policy(config)
+        warm_up(policy)
         model_dir = config.model_dir
         #: What a bare `use NAME` loads for: configured, or what the start was trained on.
         self.task = config.task or policy.task
