@@ -140,8 +140,14 @@ class Harness:
         self._scan = 0
         if self._wait(lambda s: True, 30.0) is None:
             raise RuntimeError(f"the safety service never published: {self._drain(self.safety)}")
-        self._next = self._spawn([str(POLICY), "--v", str(POLICY_V)])
+        self._next = self._spawn(self._policy_argv())
         return self
+
+    @staticmethod
+    def _policy_argv() -> list[str]:
+        # The next round's policy starts while this round's runs, waiting on its stdin:
+        # two instances of one service under one robot, on purpose (telesocial/instances.py).
+        return [str(POLICY), "--v", str(POLICY_V), "--allow-duplicate"]
 
     def _drain(self, proc: subprocess.Popen[str]) -> str:
         if proc.poll() is None:
@@ -153,7 +159,7 @@ class Harness:
         """One policy process: run it up to speed, signal it, time the stop."""
         proc = self._next
         _wait_line(proc, "policy ready")
-        self._next = self._spawn([str(POLICY), "--v", str(POLICY_V)])  # overlaps this round
+        self._next = self._spawn(self._policy_argv())  # overlaps this round
         with self._cond:
             self._scan = len(self._samples)
         assert proc.stdin is not None

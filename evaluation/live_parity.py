@@ -13,11 +13,14 @@ The live recording is also checked for one time base: every header stamp must be
 within one sim tick of the newest `sim/truth` the recorder had when it logged
 the message.
 
-    python -m evaluation.live_parity --tasks group,follow --seconds 180 --out results/live_parity
+    python -m evaluation.live_parity --tasks group,follow --seeds 0-4 --seconds 180
 
 The two runs do not follow the same trajectory: live, a command reaches the base
 a few milliseconds to one tick later than in lockstep (timing jitter), and the
-trajectories part ways after that; the scores are what must agree.
+trajectories part ways after that; the scores are what must agree. One run's
+target accuracy is nearly all or nothing (a wrong person taken when the target
+is hidden, and kept for a minute, costs 0.2-0.3), in lockstep as live, so the
+verdict is on the mean over seeds, with every run shown.
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ def live_compose(workdir: Path, task: str, seed: int, speed: float) -> Path:
     policy[policy.index("--artifact") + 1] = f"models/dbsoc-{task}"
     services["recorder"]["command"] = [
         *["python", "-m", "services.recorder", "--dir", str(workdir / "recordings")],
-        *["--name", f"live-{task}", "--rotate-size", "0", "--rotate-seconds", "0"],
+        *["--name", f"live-{task}-{seed}", "--rotate-size", "0", "--rotate-seconds", "0"],
     ]
     data.pop("x-telesocial-service", None)
     (workdir / "models").unlink(missing_ok=True)
@@ -88,12 +91,12 @@ def run_live(
     from telesocial.zenoh_config import ZenohArgs
 
     workdir.mkdir(parents=True, exist_ok=True)
-    for old in (workdir / "recordings").glob(f"live-{task}-*.mcap"):
+    for old in (workdir / "recordings").glob(f"live-{task}-{seed}-*.mcap"):
         old.unlink()  # the recorder never overwrites; this run's file takes the name
     compose = live_compose(workdir, task, seed, speed)
     listen = f"tcp/127.0.0.1:{free_port()}"
     stop = threading.Event()
-    log = workdir / f"up-{task}.log"
+    log = workdir / f"up-{task}-{seed}.log"
     codes: list[int] = []
     started = time.monotonic()
     with log.open("w") as stream:
@@ -125,7 +128,7 @@ def run_live(
             stop.set()
             thread.join(timeout=60)
     wall = time.monotonic() - started
-    parts = sorted((workdir / "recordings").glob(f"live-{task}-*.mcap"))
+    parts = sorted((workdir / "recordings").glob(f"live-{task}-{seed}-*.mcap"))
     if len(parts) != 1:
         raise RuntimeError(f"expected one recording part, found {parts}")
     return LiveRun(parts[0], sim_time, wall, log)
@@ -223,7 +226,7 @@ def compare_task(
     task: str, seed: int, seconds: float, workdir: Path, *, speed: float = 1.0, quiet: bool = False
 ) -> dict[str, Any]:
     live = run_live(task, seed, seconds, workdir / "live", speed=speed, quiet=quiet)
-    lockstep = run_lockstep(task, seed, live.sim_seconds, workdir / f"lockstep-{task}.mcap")
+    lockstep = run_lockstep(task, seed, live.sim_seconds, workdir / f"lockstep-{task}-{seed}.mcap")
     ours, theirs = scores(live.recording), scores(lockstep)
     diff = abs(ours["tracking"]["target_accuracy"] - theirs["tracking"]["target_accuracy"])
     return {
@@ -235,7 +238,6 @@ def compare_task(
         "live": ours,
         "lockstep": theirs,
         "target_accuracy_difference": round(diff, 4),
-        "within_tolerance": diff <= TARGET_ACCURACY_TOLERANCE,
         "stamps": stamp_check(live.recording),
         "live_recording": str(live.recording),
         "lockstep_recording": str(lockstep),
@@ -250,6 +252,31 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
+def summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per task: mean target accuracy live and lockstep over the seeds, and the verdict."""
+    out: dict[str, dict[str, Any]] = {}
+    for task in dict.fromkeys(r["task"] for r in results):
+        runs = [r for r in results if r["task"] == task]
+        live = [r["live"]["tracking"]["target_accuracy"] for r in runs]
+        lock = [r["lockstep"]["tracking"]["target_accuracy"] for r in runs]
+        difference = abs(sum(live) / len(live) - sum(lock) / len(lock))
+        out[task] = {
+            "seeds": [r["seed"] for r in runs],
+            "live_mean": round(sum(live) / len(live), 4),
+            "lockstep_mean": round(sum(lock) / len(lock), 4),
+            "live_runs_at_least_0.95": sum(a >= 0.95 for a in live),
+            "lockstep_runs_at_least_0.95": sum(a >= 0.95 for a in lock),
+            "mean_difference": round(difference, 4),
+            "within_tolerance": difference <= TARGET_ACCURACY_TOLERANCE,
+            "stamps_beyond_one_tick": sum(r["stamps"]["beyond_one_tick"] for r in runs),
+            "truth_frames_without_tracks": sum(
+                r["live"]["frames"].get("truth", 0) - r["live"]["frames"].get("tracks", 0)
+                for r in runs
+            ),
+        }
+    return out
+
+
 def markdown(results: list[dict[str, Any]], command: str) -> str:
     lines = [
         "# Live parity: the live stack against the lockstep runner",
@@ -258,16 +285,32 @@ def markdown(results: list[dict[str, Any]], command: str) -> str:
         "Live: `telesocial up`'s services and router, DBSoC of the task, the Kalman tracker;",
         "lockstep: the same libraries in one process, same task, seed and sim time.",
         "",
-        "| task | run | MOTA | IDF1 | ID sw. | target acc. | target dist. m (mean) | "
+        "| task | seeds | target acc. live (mean) | lockstep (mean) | difference | "
+        "runs >= 0.95 live | lockstep | stamps beyond one tick | truth frames without tracks |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for task, s in summary(results).items():
+        lines.append(
+            f"| {task} | {','.join(map(str, s['seeds']))} | {s['live_mean']:.3f} | "
+            f"{s['lockstep_mean']:.3f} | {s['mean_difference']:.3f} | "
+            f"{s['live_runs_at_least_0.95']}/{len(s['seeds'])} | "
+            f"{s['lockstep_runs_at_least_0.95']}/{len(s['seeds'])} | "
+            f"{s['stamps_beyond_one_tick']} | {s['truth_frames_without_tracks']} |"
+        )
+    lines += [
+        "",
+        "Every run:",
+        "",
+        "| task | seed | run | MOTA | IDF1 | ID sw. | target acc. | target dist. m (mean) | "
         "in camera | goal dist. m (mean) | tracks / truth frames |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         for run in ("live", "lockstep"):
             s = r[run]
             t, b = s["tracking"], s["behaviour"]
             lines.append(
-                f"| {r['task']} | {run} | {_fmt(t['MOTA'])} | {_fmt(t['IDF1'])} | "
+                f"| {r['task']} | {r['seed']} | {run} | {_fmt(t['MOTA'])} | {_fmt(t['IDF1'])} | "
                 f"{t['ID_switches']} | {_fmt(t['target_accuracy'])} | "
                 f"{_fmt(b['target_distance_m']['mean'], 2)} | {_fmt(b['in_camera_fraction'])} | "
                 f"{_fmt(b['goal_distance_m']['mean'], 2)} | "
@@ -275,34 +318,31 @@ def markdown(results: list[dict[str, Any]], command: str) -> str:
             )
     lines += [
         "",
-        "| task | sim s | live wall s | target acc. difference | stamps checked | "
-        "beyond one tick | worst offset s |",
+        "| task | seed | sim s | live wall s | stamps checked | beyond one tick | worst offset s |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         st = r["stamps"]
         worst = max((v["worst_s"] for v in st["by_topic"].values()), default=0.0)
         lines.append(
-            f"| {r['task']} | {r['sim_seconds']} | {r['live_wall_seconds']} | "
-            f"{r['target_accuracy_difference']:.3f} | {st['messages']} | "
-            f"{st['beyond_one_tick']} | {worst:.3f} |"
+            f"| {r['task']} | {r['seed']} | {r['sim_seconds']} | {r['live_wall_seconds']} | "
+            f"{st['messages']} | {st['beyond_one_tick']} | {worst:.3f} |"
         )
     lines += [
         "",
         "What differs between the two, and why (none of it is a lost message: the last",
         "column of the first table counts truth frames without tracks):",
         "",
-        "- The trajectories. Live, a policy command reaches the base a few milliseconds",
-        "  to one tick after its sensor frame (safety publishes on its 20 Hz grid of sim",
-        "  time, the sim executes the freshest base command at its next tick); in lockstep",
-        "  it acts in the same tick. After the first such difference the robot and the",
-        "  people it pushes around take other paths, so IDF1, ID switches and the",
-        "  distances differ run to run; the scores agree, the paths do not.",
+        "- The trajectories. Live, the sim moves the world over each tick under the command",
+        "  that answered the previous frame, as the lockstep runner does, but that command",
+        "  came through safety's 20 Hz grid of sim time: it is ramped over the part of the",
+        "  tick since it arrived, not over the whole tick, and one that reaches the sim after",
+        "  its next tick (a stack slower than a tick) acts a tick late. Small differences",
+        "  grow: the robot and the people it pushes around take other paths, so IDF1, ID",
+        "  switches and the distances differ run to run; the scores agree, the paths do not.",
         "- Episode starts. The lockstep runner resets the policy (its LSTM state) and the",
         "  limiter at every episode; live, the policy service runs on across episodes and",
         "  the tracker restarts when the odometry jumps (a new episode's odom frame).",
-        "- Safety ticks twice per sim tick live (20 Hz of sim time), once in lockstep;",
-        "  the ramps are the same per sim second.",
         "- Start-up. The live sim's clock waits for perception, policy, safety and the",
         "  recorder (`--wait-for`), so both runs start at t = 0 with every part serving;",
         "  without the wait the first 2-3 s of a live run had no tracks.",
@@ -310,39 +350,62 @@ def markdown(results: list[dict[str, Any]], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def seeds_of(text: str) -> list[int]:
+    """'0-4' or '0,2,5' as a list of seeds."""
+    out: list[int] = []
+    for part in text.split(","):
+        first, _, last = part.strip().partition("-")
+        out += list(range(int(first), int(last or first) + 1))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m evaluation.live_parity", description=__doc__)
     parser.add_argument("--tasks", default="group,follow")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--seconds", type=float, default=180.0, help="sim seconds per task")
+    parser.add_argument("--seeds", default="0", help="e.g. 0-4 or 0,3 (default 0)")
+    parser.add_argument("--seconds", type=float, default=180.0, help="sim seconds per run")
     parser.add_argument("--speed", type=float, default=1.0, help="the live sim's --speed")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "live_parity")
     parser.add_argument("--work", type=Path, default=None, help="recordings (default: --out/work)")
     parser.add_argument("--quiet", action="store_true")
     ns = parser.parse_args(argv)
     tasks = [t.strip() for t in ns.tasks.split(",") if t.strip()]
+    seeds = seeds_of(ns.seeds)
     work = ns.work or ns.out / "work"
     results = []
     for task in tasks:
-        result = compare_task(task, ns.seed, ns.seconds, work, speed=ns.speed, quiet=ns.quiet)
-        results.append(result)
-        live, lock = result["live"]["tracking"], result["lockstep"]["tracking"]
-        print(
-            f"live parity {task}: target accuracy live {live['target_accuracy']:.3f}, "
-            f"lockstep {lock['target_accuracy']:.3f}; stamps beyond one tick: "
-            f"{result['stamps']['beyond_one_tick']} of {result['stamps']['messages']}",
-            flush=True,
-        )
+        for seed in seeds:
+            result = compare_task(task, seed, ns.seconds, work, speed=ns.speed, quiet=ns.quiet)
+            results.append(result)
+            live, lock = result["live"]["tracking"], result["lockstep"]["tracking"]
+            print(
+                f"live parity {task} seed {seed}: target accuracy live "
+                f"{live['target_accuracy']:.3f}, lockstep {lock['target_accuracy']:.3f}; "
+                f"stamps beyond one tick: {result['stamps']['beyond_one_tick']} of "
+                f"{result['stamps']['messages']}",
+                flush=True,
+            )
     command = "python -m evaluation.live_parity " + " ".join(
-        [f"--tasks {','.join(tasks)}", f"--seed {ns.seed}", f"--seconds {ns.seconds:g}"]
+        [f"--tasks {','.join(tasks)}", f"--seeds {ns.seeds}", f"--seconds {ns.seconds:g}"]
         + ([f"--speed {ns.speed:g}"] if ns.speed != 1.0 else [])
     )
+    verdict = summary(results)
     ns.out.mkdir(parents=True, exist_ok=True)
     (ns.out / "parity.json").write_text(
-        json.dumps({"command": command, "results": results}, indent=2) + "\n"
+        json.dumps({"command": command, "summary": verdict, "results": results}, indent=2) + "\n"
     )
     (ns.out / "README.md").write_text(markdown(results, command))
-    ok = all(r["within_tolerance"] and not r["stamps"]["beyond_one_tick"] for r in results)
+    ok = all(
+        v["within_tolerance"]
+        and not v["stamps_beyond_one_tick"]
+        and not v["truth_frames_without_tracks"]
+        for v in verdict.values()
+    )
+    for task, v in verdict.items():
+        print(
+            f"live parity {task}: mean target accuracy live {v['live_mean']:.3f}, "
+            f"lockstep {v['lockstep_mean']:.3f} over seeds {ns.seeds}"
+        )
     print(f"live parity: {'PASS' if ok else 'FAIL'}; {ns.out / 'README.md'}")
     return 0 if ok else 1
 

@@ -75,7 +75,8 @@ class Twist(Message):
     """A velocity command, attributable to whoever produced it.
 
     `source` is the producer ("pilot", "policy", "safety", ...); policies add
-    their name and artifact hash; safety lists the limits it applied.
+    their name and artifact hash; safety lists the limits it applied and its
+    `instance` (`<host>:<pid>`), so that a base obeys one limiter only.
     """
 
     header: Header
@@ -85,6 +86,7 @@ class Twist(Message):
     policy: Name = ""
     artifact: Name = ""
     limits: list[Name] = []
+    instance: Name = ""
 
 
 class TargetSelection(Message):

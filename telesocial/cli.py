@@ -80,13 +80,14 @@ def cmd_top(ns: argparse.Namespace) -> int:
             node.run(ns.once)
             poll_stats()
             snap = model.snapshot()
-            print(json.dumps(snap, indent=2) if ns.json else render_top(snap))
+            tty = sys.stdout.isatty() and not os.environ.get("NO_COLOR")
+            print(json.dumps(snap, indent=2) if ns.json else render_top(snap, color=tty))
             return 0
         tty = sys.stdout.isatty()
         while not node.stopping:
             poll_stats()
             snap = model.snapshot()
-            text = json.dumps(snap) if ns.json else render_top(snap)
+            text = json.dumps(snap) if ns.json else render_top(snap, color=tty)
             # Clear and redraw on a terminal; plain successive frames otherwise.
             print(("\x1b[H\x1b[2J" if tty and not ns.json else "") + text, flush=True)
             node.run(ns.interval)

@@ -32,6 +32,7 @@ from schemas.errors import SchemaError
 from schemas.messages import Message
 from schemas.topics import Topic
 from telesocial.inbox import Inbox
+from telesocial.instances import parse_alive
 
 log = logging.getLogger(__name__)
 
@@ -333,18 +334,19 @@ class RawSubscription(_Worker[RawSample]):
         self.handled += 1
 
 
-class LivelinessWatch(_Worker[tuple[str, bool]]):
-    """Liveliness tokens under a key expression, as (service, alive) on a worker.
+class LivelinessWatch(_Worker[tuple[str, str, bool]]):
+    """Liveliness tokens under a key expression, as (service, instance, alive) on a worker.
 
     `history=True` replays the tokens that already exist, so a monitor started
-    late still sees every live service.
+    late still sees every live service. Keys are `<robot>/alive/<service>/<instance>`
+    (telesocial/instances.py); a token without an instance gives instance "".
     """
 
     def __init__(
         self,
         session: zenoh.Session,
         key_expr: str,
-        handler: Callable[[str, bool], object],
+        handler: Callable[[str, str, bool], object],
         stop: threading.Event,
     ) -> None:
         self.key = key_expr
@@ -355,10 +357,10 @@ class LivelinessWatch(_Worker[tuple[str, bool]]):
         )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        service = str(sample.key_expr).rsplit("/", 1)[-1]
-        self.inbox.put((service, sample.kind == zenoh.SampleKind.PUT))
+        service, instance = parse_alive(str(sample.key_expr))
+        self.inbox.put((service, instance, sample.kind == zenoh.SampleKind.PUT))
 
-    def _process(self, item: tuple[str, bool]) -> None:
+    def _process(self, item: tuple[str, str, bool]) -> None:
         self._handler(*item)
 
 

@@ -24,6 +24,15 @@ run here without Docker:
 - SIGINT, SIGTERM or SIGHUP: SIGTERM to every child's process group, up to
   5 s (`--stop-timeout`) to exit, then SIGKILL; a second signal kills at once.
   The router closes and `up` exits 0: being stopped is how `up` normally ends.
+- A launcher that dies without a word (SIGKILL, an OOM kill, a closed SSH
+  session) takes its children with it: each gets SIGTERM from the kernel when
+  the launcher goes (`prctl(PR_SET_PDEATHSIG)`), and its Node also stops when
+  a pipe from the launcher closes (telesocial/lifeline.py).
+- One stack per robot: before it starts anything, `up` looks for live services
+  of its robot where its services will connect (its router's endpoint, or
+  `--connect`) and refuses to start over them, naming them; `--replace`
+  stops them first (SIGTERM to their pids, this host only: the old launcher
+  stops its own children), then starts.
 - `up` ends by itself when no service is running and none will restart:
   0 if every service's last exit code was 0, else 1. With no service to run
   (only the router) it keeps the router up until signalled. Exit 1 also when
@@ -49,8 +58,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, TextIO
 
-from schemas.topics import ALIVE, ROBOT_ENV, default_robot, key, validate_robot
+from schemas.topics import ROBOT_ENV, default_robot, validate_robot
+from telesocial import lifeline
 from telesocial.compose import ComposeError, ServiceSpec, load_compose, start_order
+from telesocial.instances import alive_key, describe, instance_id, live_instances, split_instance
 from telesocial.zenoh_config import CONNECT_ENV, DEFAULT_ROUTER
 
 UP = "up"
@@ -62,6 +73,8 @@ HEALTHY_AFTER = 30.0
 POLL_INTERVAL = 0.1
 #: Liveliness token name of the embedded router, under `<robot>/alive/`.
 ROUTER_TOKEN = "router"
+#: How long `--replace` waits for the old stack to be gone.
+REPLACE_TIMEOUT = 15.0
 
 _PYTHON = re.compile(r"^python(3(\.\d+)?)?$")
 _COLORS = ("36", "33", "32", "35", "34", "96", "93", "92", "95", "94")
@@ -235,6 +248,9 @@ class Supervisor:
         self.runs: dict[str, ServiceRun] = {s.name: ServiceRun(s, backoff()) for s in specs}
         self._stopping = False
         self._kill_now = threading.Event()
+        # The lifeline: every child inherits the read end; this process alone holds the
+        # write end, which the kernel closes when this process dies, however it dies.
+        self._lifeline_read, self._lifeline_write = os.pipe()
 
     # -- state
 
@@ -354,6 +370,7 @@ class Supervisor:
         run.next_start_at = None
         argv = local_command(spec.command)
         env = child_environment(spec, self.overrides)
+        env.update(lifeline.child_environment(self._lifeline_read))
         run.started_at = self.clock()
         try:
             proc = subprocess.Popen(
@@ -364,6 +381,8 @@ class Supervisor:
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                pass_fds=(self._lifeline_read,),
+                preexec_fn=lifeline.die_with_parent(os.getpid()),
             )
         except OSError as e:
             self.log.up(f"cannot start {run.name} ({shlex.join(argv)}): {e}")
@@ -436,13 +455,14 @@ def connect_endpoint(listen: str) -> str:
 
 
 class EmbeddedRouter:
-    """A Zenoh session in router mode, with the liveliness token `<robot>/alive/router`."""
+    """A Zenoh session in router mode, with the liveliness token
+    `<robot>/alive/router/<host>:<pid>` (this launcher's pid: what `--replace` stops)."""
 
     def __init__(self, listen: str, robot: str) -> None:
         import zenoh
 
         self.listen = listen
-        self.token_key = key(robot, f"{ALIVE}/{ROUTER_TOKEN}")
+        self.token_key = alive_key(robot, ROUTER_TOKEN, instance_id())
         config = zenoh.Config()
         config.insert_json5("mode", json.dumps("router"))
         config.insert_json5("listen/endpoints", json.dumps([listen]))
@@ -470,6 +490,54 @@ class EmbeddedRouter:
         self.session.close()
 
 
+# ------------------------------------------------------------ one stack per robot
+
+
+def find_stack(endpoints: list[str], robot: str, timeout: float = 1.0) -> dict[str, list[str]]:
+    """The live service instances of `robot` reachable at `endpoints` ({} if no router is)."""
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps("client"))
+    config.insert_json5("connect/endpoints", json.dumps(endpoints))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    try:
+        session = zenoh.open(config)
+    except Exception:  # zenoh.ZError: nothing listens there, so nothing runs
+        return {}
+    try:
+        return live_instances(session, robot, timeout=timeout)
+    finally:
+        session.close()
+
+
+def stop_stack(stack: dict[str, list[str]], endpoints: list[str], robot: str, log: LogMux) -> str:
+    """SIGTERM the instances of `stack` on this host and wait until none is left.
+
+    Returns "" when the robot's prefix is free, else why not (another host's
+    instance, or one that would not stop).
+    """
+    here, _ = split_instance(instance_id())
+    pids: set[int] = set()
+    for name, instances in stack.items():
+        for instance in instances:
+            host, pid = split_instance(instance)
+            if pid is None or host != here:
+                return f"{name} ({instance}) does not run on this host; stop it there"
+            pids.add(pid)
+    for pid in sorted(pids):
+        log.up(f"--replace: SIGTERM to pid {pid}")
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + REPLACE_TIMEOUT
+    while time.monotonic() < deadline:
+        if not find_stack(endpoints, robot):
+            time.sleep(0.5)  # the old router's port is released just after its session closes
+            return ""
+        time.sleep(0.25)
+    return f"{describe(find_stack(endpoints, robot))} still alive after {REPLACE_TIMEOUT:g} s"
+
+
 # ------------------------------------------------------------------------ up
 
 
@@ -484,6 +552,7 @@ def run_up(
     stop_timeout: float = DEFAULT_STOP_TIMEOUT,
     stream: TextIO | None = None,
     stop: threading.Event | None = None,
+    replace: bool = False,
 ) -> int:
     """Run `telesocial up`. Returns the exit code (see the module docstring).
 
@@ -521,6 +590,21 @@ def run_up(
         log.up(f"{r.name} ({r.image}) is not run locally: {instead} replaces it")
     if only is not None:
         log.up(f"only: {', '.join(s.name for s in specs) or '(no service)'}")
+
+    # One stack per robot: a second one would put two limiters on one base.
+    stack = find_stack(endpoints, robot)
+    if stack and not replace:
+        log.up(
+            f"error: a stack for robot {robot!r} is already running at {', '.join(endpoints)}: "
+            f"{describe(stack)}; stop it (Ctrl-C where it runs), or `telesocial up --replace`"
+        )
+        return 1
+    if stack:
+        log.up(f"--replace: stopping {describe(stack)}")
+        why = stop_stack(stack, endpoints, robot, log)
+        if why:
+            log.up(f"error: cannot replace the running stack: {why}")
+            return 1
 
     stop = stop if stop is not None else threading.Event()
     supervisor = Supervisor(
@@ -628,6 +712,11 @@ def add_up_args(parser: argparse.ArgumentParser) -> None:
         help=f"with --no-router: the external router (default ${CONNECT_ENV} or {DEFAULT_ROUTER})",
     )
     parser.add_argument(
+        "--replace",
+        action="store_true",
+        help="stop a stack of this robot that is already running (this host), then start",
+    )
+    parser.add_argument(
         "--stop-timeout",
         type=float,
         default=DEFAULT_STOP_TIMEOUT,
@@ -649,6 +738,7 @@ def up_main(ns: argparse.Namespace) -> int:
         no_router=ns.no_router,
         connect=list(ns.connect) if ns.connect else None,
         stop_timeout=ns.stop_timeout,
+        replace=ns.replace,
     )
 
 

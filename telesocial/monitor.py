@@ -3,6 +3,10 @@
 A plain class fed by a Node's raw subscription, liveliness watch and the
 `node/*/stats` queries, so it is tested without a terminal and rendered by
 `render_top` as text or by `snapshot` as JSON.
+
+Services are counted by instance (`<host>:<pid>`, telesocial/instances.py): two
+live instances of one service under one robot is a fault, and `top` flags it
+(DUPLICATE, in red on a terminal) rather than showing one live service.
 """
 
 from __future__ import annotations
@@ -46,10 +50,11 @@ class TopModel:
         self._clock = clock
         self._lock = threading.Lock()
         self.topics: dict[str, TopicStats] = {}
-        self.alive: dict[str, bool] = {}
-        self.since: dict[str, float] = {}
-        #: The last stats each service answered (node/<service>/stats).
-        self.nodes: dict[str, dict[str, Any]] = {}
+        #: service -> instance -> alive, and since when (this monitor's clock).
+        self.alive: dict[str, dict[str, bool]] = {}
+        self.since: dict[tuple[str, str], float] = {}
+        #: The last stats each instance answered (node/<service>/stats), by (service, instance).
+        self.nodes: dict[tuple[str, str], dict[str, Any]] = {}
 
     def on_sample(self, key: str, payload: bytes, received: float | None = None) -> None:
         name = relative(self.robot, key)
@@ -71,14 +76,14 @@ class TopModel:
                 stats.rejected += 1
                 stats.last_error = str(exc)
 
-    def on_alive(self, service: str, alive: bool) -> None:
+    def on_alive(self, service: str, instance: str, alive: bool) -> None:
         with self._lock:
-            self.alive[service] = alive
-            self.since[service] = self._clock()
+            self.alive.setdefault(service, {})[instance] = alive
+            self.since[(service, instance)] = self._clock()
 
     def on_node_stats(self, service: str, stats: dict[str, Any]) -> None:
         with self._lock:
-            self.nodes[service] = stats
+            self.nodes[(service, str(stats.get("instance", "")))] = stats
 
     def snapshot(self) -> dict[str, Any]:
         """Everything, as plain data: what `top --json` prints."""
@@ -102,22 +107,38 @@ class TopModel:
                     "last_error": stats.last_error,
                 }
             services = {
-                name: {
-                    "alive": alive,
-                    "for_s": round(now - self.since[name], 1),
-                    "pid": self.nodes.get(name, {}).get("pid"),
-                    "counters": self.nodes.get(name, {}).get("counters", {}),
-                    "loops": self.nodes.get(name, {}).get("loops", {}),
-                }
-                for name, alive in sorted(self.alive.items())
+                name: self._service(name, instances, now)
+                for name, instances in sorted(self.alive.items())
             }
         return {"robot": self.robot, "time": now, "services": services, "topics": topics}
+
+    def _service(self, name: str, instances: dict[str, bool], now: float) -> dict[str, Any]:
+        """One service's entry: alive if any instance is, every instance, duplicates flagged."""
+        live = sorted(i for i, alive in instances.items() if alive)
+        by_instance = {
+            instance: {
+                "alive": alive,
+                "for_s": round(now - self.since[(name, instance)], 1),
+                "pid": self.nodes.get((name, instance), {}).get("pid"),
+                "counters": self.nodes.get((name, instance), {}).get("counters", {}),
+                "loops": self.nodes.get((name, instance), {}).get("loops", {}),
+            }
+            for instance, alive in sorted(instances.items())
+        }
+        shown = by_instance[live[0] if live else sorted(instances)[-1]]
+        return {
+            **shown,
+            "alive": bool(live),
+            "instances": live,
+            "duplicate": len(live) > 1,
+            "by_instance": by_instance,
+        }
 
     def _reported_by_nodes(self) -> dict[str, dict[str, int]]:
         """Rejections and drops the services counted on their own subscriptions."""
         totals: dict[str, dict[str, int]] = {}
-        for service, stats in self.nodes.items():
-            if not self.alive.get(service, False):
+        for (service, instance), stats in self.nodes.items():
+            if not self.alive.get(service, {}).get(instance, False):
                 continue
             for name, sub in stats.get("subscriptions", {}).items():
                 if name.startswith("alive/"):
@@ -128,21 +149,29 @@ class TopModel:
         return totals
 
 
-def render_top(snapshot: dict[str, Any]) -> str:
-    """The text screen of `telesocial top`."""
+def render_top(snapshot: dict[str, Any], color: bool = False) -> str:
+    """The text screen of `telesocial top`; `color`: duplicates in red (a terminal)."""
     lines = [f"telesocial top — robot {snapshot['robot']}", ""]
     services = snapshot["services"]
     lines.append(f"SERVICES ({sum(s['alive'] for s in services.values())} alive)")
     if not services:
         lines.append("  (none seen yet)")
     for name, svc in services.items():
-        state = "alive" if svc["alive"] else "GONE "
-        loops = ", ".join(
-            f"{loop}: {info['ticks']} ticks {info['overruns']} overruns"
-            for loop, info in svc["loops"].items()
-        )
-        pid = f"pid {svc['pid']}" if svc["pid"] else ""
-        lines.append(f"  {name:<16} {state} {svc['for_s']:>7.1f}s  {pid:<10} {loops}".rstrip())
+        for instance in svc["by_instance"]:
+            one = svc["by_instance"][instance]
+            if not one["alive"] and svc["alive"]:
+                continue  # an instance that went while another runs: not news
+            state = "alive" if one["alive"] else "GONE "
+            loops = ", ".join(
+                f"{loop}: {info['ticks']} ticks {info['overruns']} overruns"
+                for loop, info in one["loops"].items()
+            )
+            pid = f"pid {one['pid']}" if one["pid"] else ""
+            line = f"  {name:<16} {state} {one['for_s']:>7.1f}s  {pid:<10} {loops}".rstrip()
+            if svc["duplicate"] and one["alive"]:
+                flag = f"DUPLICATE ({len(svc['instances'])} instances: {instance})"
+                line += "  " + (f"\x1b[1;31m{flag}\x1b[0m" if color else flag)
+            lines.append(line)
     lines.append("")
     lines.append(
         f"  {'TOPIC':<26} {'TYPE':<20} {'RATE':>8} {'AGE':>8} {'COUNT':>8}"

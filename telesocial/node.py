@@ -34,6 +34,8 @@ from telesocial.endpoints import (
     Subscription,
     parse_reply,
 )
+from telesocial.instances import DuplicateServiceError, alive_key, instance_id, live_instances
+from telesocial.lifeline import watch_launcher
 from telesocial.loop import RateLoop
 from telesocial.zenoh_config import ZenohArgs
 
@@ -62,6 +64,7 @@ class Node:
         handle_signals: bool = True,
         announce: bool = True,
         ready_later: bool = False,
+        allow_duplicate: bool = False,
     ) -> None:
         if not service or "/" in service or "*" in service:
             raise ValueError(f"service name {service!r} must be one key chunk")
@@ -78,6 +81,10 @@ class Node:
         self._announce = announce
         #: Announce on `ready()`, not on open: the token then means "serving", not "loading".
         self._ready_later = ready_later
+        #: `<host>:<pid>`: its liveliness token, its stats, a limiter's base commands carry it.
+        self.instance = instance_id()
+        #: Start beside a live instance of this service (tests only: see `ready`).
+        self._allow_duplicate = allow_duplicate
         self._previous_handlers: dict[int, Any] = {}
         self._session: zenoh.Session | None = None
         self._token: zenoh.LivelinessToken | None = None
@@ -108,6 +115,9 @@ class Node:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 self._previous_handlers[signum] = signal.signal(signum, self._on_signal)
         self._session = self._open_session()
+        if self._announce:
+            self._refuse_duplicate()
+        watch_launcher(self._on_launcher_gone)
         if self.clock.mode != "wall":
             # A state topic: the simulator's cached last tick arrives at once.
             self.subscribe("clock", self.clock.on_clock, capacity=4)
@@ -125,16 +135,53 @@ class Node:
         return self
 
     def ready(self) -> None:
-        """Declare the liveliness token `<robot>/alive/<service>`: this service is serving.
+        """Declare the liveliness token `<robot>/alive/<service>/<instance>`: serving.
 
         `service_main` calls it once `start` has wired everything (a policy loaded, a
         tracker built), so a simulator that waits for the stack (`--wait-for`) waits
         for services that can act, not for processes that are still importing.
+
+        Two instances that started at once both passed the check on open; each looks
+        again once its token is out, and the one whose id sorts last withdraws.
         """
-        if self._announce and self._token is None:
-            self._token = self.session.liveliness().declare_token(
-                key(self.robot, f"{ALIVE}/{self.service}")
+        if not self._announce or self._token is not None:
+            return
+        self._token = self.session.liveliness().declare_token(
+            alive_key(self.robot, self.service, self.instance)
+        )
+        if self._allow_duplicate:
+            return
+        others = self._other_instances()
+        if any(other < self.instance for other in others):
+            self._token.undeclare()
+            self._token = None
+            raise DuplicateServiceError(self._duplicate_message(others))
+
+    def _other_instances(self) -> list[str]:
+        found = live_instances(self.session, self.robot, self.service, timeout=1.0)
+        return [i for i in found.get(self.service, []) if i != self.instance]
+
+    def _duplicate_message(self, others: list[str]) -> str:
+        return (
+            f"{self.service} is already running under robot {self.robot!r} as "
+            f"{', '.join(others)} (host:pid); stop it first, or use another --robot"
+        )
+
+    def _refuse_duplicate(self) -> None:
+        others = self._other_instances()
+        if not others:
+            return
+        if self._allow_duplicate:
+            log.warning(
+                "%s: %s; starting anyway (--allow-duplicate)",
+                self.service,
+                self._duplicate_message(others),
             )
+            return
+        raise DuplicateServiceError(self._duplicate_message(others))
+
+    def _on_launcher_gone(self) -> None:
+        self._stop.set()
 
     def _open_session(self) -> zenoh.Session:
         """A client cannot open before its router is up; wait for it, interruptibly."""
@@ -263,9 +310,10 @@ class Node:
         self._subscriptions.append(sub)
         return sub
 
-    def watch_alive(self, handler: Callable[[str, bool], object]) -> LivelinessWatch:
-        """Call `handler(service, alive)` for every service of this robot, now and later."""
-        watch = LivelinessWatch(self.session, self.key(f"{ALIVE}/*"), handler, self._stop)
+    def watch_alive(self, handler: Callable[[str, str, bool], object]) -> LivelinessWatch:
+        """Call `handler(service, instance, alive)` for every service instance of this robot,
+        those alive now and those that come or go later."""
+        watch = LivelinessWatch(self.session, self.key(f"{ALIVE}/**"), handler, self._stop)
         self._subscriptions.append(watch)
         return watch
 
@@ -313,6 +361,7 @@ class Node:
             )
         return {
             "service": self.service,
+            "instance": self.instance,
             "pid": os.getpid(),
             "uptime": round(time.monotonic() - self._started, 3),
             "subscriptions": subs,

@@ -11,6 +11,7 @@ import argparse
 import logging
 from collections.abc import Callable, Sequence
 
+from telesocial.instances import DuplicateServiceError
 from telesocial.logs import setup_logging
 from telesocial.node import Node
 from telesocial.zenoh_config import add_zenoh_args, zenoh_args
@@ -37,6 +38,12 @@ def service_main(
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
     add_zenoh_args(parser)
     parser.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING, ERROR")
+    parser.add_argument(
+        "--allow-duplicate",
+        action="store_true",
+        help="start even beside a live instance of this service under this robot (for tests:"
+        " two limiters must never drive one base)",
+    )
     if add_args is not None:
         add_args(parser)
     ns = parser.parse_args(argv)
@@ -45,7 +52,7 @@ def service_main(
         args = zenoh_args(ns)
     except ValueError as exc:
         parser.error(str(exc))
-    node = Node(name, args, ready_later=True)
+    node = Node(name, args, ready_later=True, allow_duplicate=ns.allow_duplicate)
     try:
         node.open()
     except ConnectionError as exc:
@@ -53,10 +60,17 @@ def service_main(
             return 0
         log.error("%s", exc)
         return 1
+    except DuplicateServiceError as exc:
+        log.error("refusing to start: %s", exc)
+        node.close()
+        return 1
     try:
         start(node, ns)
         node.ready()
         node.run()
+    except DuplicateServiceError as exc:
+        log.error("refusing to start: %s", exc)
+        return 1
     except Exception:
         log.exception("%s failed", name)
         return 1

@@ -87,10 +87,14 @@ def test_top_model_rates_ages_and_rejections() -> None:
         model.on_sample("r/policy/cmd_vel", good, received=100.0 + 0.1 * i)
     model.on_sample("r/policy/cmd_vel", b"{bad", received=101.0)
     model.on_sample("other/policy/cmd_vel", good, received=101.0)  # another robot: ignored
-    model.on_alive("safety", True)
+    model.on_alive("safety", "pc:7", True)
     model.on_node_stats(
         "safety",
-        {"pid": 7, "subscriptions": {"policy/cmd_vel": {"rejected": 2, "dropped": 5}}},
+        {
+            "pid": 7,
+            "instance": "pc:7",
+            "subscriptions": {"policy/cmd_vel": {"rejected": 2, "dropped": 5}},
+        },
     )
     now[0] = 101.5
     snap = model.snapshot()
@@ -100,8 +104,18 @@ def test_top_model_rates_ages_and_rejections() -> None:
     assert topic["age_s"] == pytest.approx(0.5)
     assert (topic["bad"], topic["rejected"], topic["dropped"]) == (1, 2, 5)
     assert snap["services"]["safety"]["alive"] is True
+    assert snap["services"]["safety"]["pid"] == 7
     text = render_top(snap)
-    assert "safety" in text and "policy/cmd_vel" in text
+    assert "safety" in text and "policy/cmd_vel" in text and "DUPLICATE" not in text
+    # A second live instance of safety: both rows flagged, in red on a terminal.
+    model.on_alive("safety", "pc:9", True)
+    snap = model.snapshot()
+    assert snap["services"]["safety"]["duplicate"]
+    assert snap["services"]["safety"]["instances"] == ["pc:7", "pc:9"]
+    assert render_top(snap).count("DUPLICATE") == 2
+    assert "\x1b[1;31mDUPLICATE" in render_top(snap, color=True)
+    model.on_alive("safety", "pc:9", False)
+    assert not model.snapshot()["services"]["safety"]["duplicate"]
 
 
 def test_echo_prints_decoded_messages_and_reports_rejections(router: str) -> None:

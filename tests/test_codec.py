@@ -85,6 +85,7 @@ def test_encode_is_compact_json_with_every_field() -> None:
         "policy": "",
         "artifact": "",
         "limits": [],
+        "instance": "",
     }
 
 

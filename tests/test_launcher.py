@@ -23,6 +23,7 @@ import pytest
 import zenoh
 
 from telesocial.compose import ServiceSpec
+from telesocial.instances import instance_id
 from telesocial.launcher import (
     Backoff,
     LogMux,
@@ -271,7 +272,8 @@ def test_up_logs_restarts_serves_zenoh_and_stops_on_sigint(tmp_path: Path, launc
     up = launch(compose, "--robot", "testbot", "--stop-timeout", "1")
 
     up.wait_for(
-        r"up +\| zenoh router listening on tcp/127\.0\.0\.1:\d+, token testbot/alive/router"
+        r"up +\| zenoh router listening on tcp/127\.0\.0\.1:\d+,"
+        r" token testbot/alive/router/[\w.-]+:\d+"
     )
     up.wait_for(r"up +\| zenoh \(eclipse/zenoh:1\.10\.2\) is not run locally.*")
     # Prefixed, padded to the longest name ("stubborn"), stdout and stderr alike.
@@ -289,7 +291,8 @@ def test_up_logs_restarts_serves_zenoh_and_stops_on_sigint(tmp_path: Path, launc
     assert not up.matching(r"up +\| restarting (sleeper|stubborn).*")
 
     # The embedded router serves a zenoh client and carries the liveliness token.
-    assert alive_tokens(up.port, "testbot") == ["testbot/alive/router"]
+    # Its instance is the launcher: host and pid, what `up --replace` stops.
+    assert alive_tokens(up.port, "testbot") == [f"testbot/alive/router/{instance_id(up.proc.pid)}"]
 
     pids = up.pids()
     assert len(pids) >= 6  # sleeper, its grandchild, stubborn, crash x3
@@ -336,7 +339,7 @@ def test_router_alone_stays_up_until_signalled(tmp_path: Path, launch) -> None:
     compose = write_compose(tmp_path, ROUTER, {})
     up = launch(compose)
     up.wait_for(r"up +\| no service to run: keeping the router up.*")
-    assert alive_tokens(up.port, "robot") == ["robot/alive/router"]
+    assert alive_tokens(up.port, "robot") == [f"robot/alive/router/{instance_id(up.proc.pid)}"]
     time.sleep(0.5)
     assert up.proc.poll() is None
     rc, took = up.signal(signal.SIGINT)

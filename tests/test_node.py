@@ -145,7 +145,7 @@ def test_queryable_answers_json_and_reports_errors(zargs: ZenohArgs) -> None:
 def test_liveliness_token_comes_and_goes(zargs: ZenohArgs) -> None:
     seen: dict[str, bool] = {}
     with make_node("watcher", zargs, announce=False) as watcher:
-        watcher.watch_alive(lambda service, alive: seen.__setitem__(service, alive))
+        watcher.watch_alive(lambda service, _instance, alive: seen.__setitem__(service, alive))
         early = make_node("early", zargs)
         assert wait_for(lambda: seen.get("early") is True)
         early.close()
@@ -157,7 +157,7 @@ def test_liveliness_token_comes_and_goes(zargs: ZenohArgs) -> None:
 def test_late_watcher_sees_services_already_alive(zargs: ZenohArgs) -> None:
     seen: dict[str, bool] = {}
     with make_node("svc", zargs), make_node("late", zargs, announce=False) as late:
-        late.watch_alive(lambda service, alive: seen.__setitem__(service, alive))
+        late.watch_alive(lambda service, _instance, alive: seen.__setitem__(service, alive))
         assert wait_for(lambda: seen.get("svc") is True)
 
 
@@ -213,7 +213,7 @@ def test_a_state_topic_reaches_a_subscriber_that_comes_after_the_publish(zargs: 
 def test_a_service_announces_itself_when_ready_not_when_open(zargs: ZenohArgs) -> None:
     seen: list[tuple[str, bool]] = []
     with make_node("watcher", zargs, announce=False) as watcher:
-        watcher.watch_alive(lambda name, alive: seen.append((name, alive)))
+        watcher.watch_alive(lambda name, _instance, alive: seen.append((name, alive)))
         with make_node("loader", zargs, ready_later=True) as loader:
             time.sleep(0.4)
             assert ("loader", True) not in seen  # still loading: not serving yet

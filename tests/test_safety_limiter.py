@@ -306,6 +306,7 @@ class _FakeNode:
 
     def __init__(self, clock) -> None:
         self.clock = clock
+        self.instance = "test:1"
         self.sent: list[tuple[str, object]] = []
 
     def publish(self, name: str, message: object) -> None:
@@ -342,6 +343,7 @@ def test_in_sim_time_a_frozen_clock_stops_the_base_at_once() -> None:
         sim_tick(k * 0.1)
     base = last("base/cmd_vel")
     assert base.v > 0.3 and base.header.stamp == pytest.approx(2.9)  # stamped in sim time
+    assert base.instance == "test:1"  # the base obeys one limiter: this one says who it is
     wall[0] += 1.0  # the sim died: sim time stands still, so does the command's age
     service.tick()
     base, status = last("base/cmd_vel"), last("safety/status")

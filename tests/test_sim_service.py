@@ -152,10 +152,10 @@ def test_the_clock_waits_for_the_stack_then_starts() -> None:
     out = live.tick(now=1.0)
     assert topics(out) == ["clock"] and out[0][1].paused  # held: published, not running
     assert live.status()["waiting_for"] == ["perception", "policy"]
-    live.on_alive("perception", True)
-    live.on_alive("recorder", True)  # not waited for
+    live.on_alive("perception", "pc:1", True)
+    live.on_alive("recorder", "pc:2", True)  # not waited for
     assert "sim/truth" not in topics(live.tick(now=2.0))
-    live.on_alive("policy", True)
+    live.on_alive("policy", "pc:3", True)
     first = live.tick(now=3.0)
     assert "sim/truth" in topics(first) and first[0][1].header.stamp == 0.0  # t = 0 now
     # Nobody comes: after the timeout the clock starts anyway.

@@ -78,6 +78,7 @@ class SafetyService:
             twist, status = self.limiter.tick(
                 self.now(), stamp=self.clock.now(), halt=self.halt_reason()
             )
+            twist.instance = self.node.instance  # the base obeys one limiter: say which
             self.node.publish("base/cmd_vel", twist)
             self._ticks += 1
             self._maybe_status(status)

@@ -76,11 +76,17 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     if waited:
         live.wait_for(waited, ns.wait_timeout, time.monotonic())
         log.info("sim: the clock waits for %s", ", ".join(waited))
-        node.watch_alive(live.on_alive)
+    # For the wait, and for the limiter it obeys: when that one goes, the next is obeyed.
+    node.watch_alive(live.on_alive)
 
     loops = []
+    seen = {"foreign": 0}
 
     def tick() -> None:
+        foreign = sum(live.foreign_commands.values())
+        if foreign > seen["foreign"]:  # counted for `top --json` too
+            node.count("foreign_base_commands", foreign - seen["foreign"])
+            seen["foreign"] = foreign
         for name, message in live.tick(time.monotonic()):
             node.publish(name, message)
         for loop in loops:

@@ -5,6 +5,11 @@ messages to publish; the world advances under the freshest `base/cmd_vel`
 (or, with `drive="pilot"`, under the in-process expert's own command, for a
 stack that has no safety service to relay it).
 
+The base obeys one limiter: the first safety instance whose `base/cmd_vel` it
+hears (Twist.instance), for as long as that instance is alive. Commands from
+any other are counted (`foreign_commands`, by instance) and ignored: two
+limiters driving one base is what a safety layer exists to prevent.
+
 The sim is the stack's clock: every tick, paused or not, it publishes `clock`
 (the sim time of its messages, the speed, whether it is paused), and every
 other service stamps with that time (telesocial/clock.py). Sim time never runs
@@ -16,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -59,6 +65,10 @@ class LiveSim:
         self._sim = SimStepper(config.task, self.sim_config, seed=config.seed)
         self._seed = config.seed
         self._command: tuple[float, float, float] | None = None  # v, omega, sim time
+        #: The current state was published (and the pilot acted on it): the next tick
+        #: moves the world on from it.
+        self._observed = False
+        self._pilot: Twist | None = None
         self._pending: list[tuple[str, Message]] = []
         self.paused = False
         #: Services the clock waits for (`wait_for`) before it starts.
@@ -66,6 +76,9 @@ class LiveSim:
         self._wait_until = 0.0
         self.ticks = 0
         self.stale_commands = 0
+        #: The limiter obeyed (its instance id), and commands heard from any other.
+        self.limiter: str | None = None
+        self.foreign_commands: Counter[str] = Counter()
         self._episode_event("episode_start")
 
     @property
@@ -85,9 +98,13 @@ class LiveSim:
             self._wait_until = now + timeout
             self.paused = bool(self.waiting)
 
-    def on_alive(self, service: str, alive: bool) -> None:
-        """A liveliness change of `service` (node.watch_alive)."""
+    def on_alive(self, service: str, instance: str, alive: bool) -> None:
+        """A liveliness change of a service instance (node.watch_alive)."""
         with self._lock:
+            if service == "safety" and not alive and instance == self.limiter:
+                log.warning("sim: the limiter %s is gone; the next one heard is obeyed", instance)
+                self.limiter = None
+                self._command = None
             if alive and service in self.waiting:
                 self.waiting.discard(service)
                 if not self.waiting:
@@ -96,6 +113,20 @@ class LiveSim:
 
     def on_base_cmd(self, twist: Twist) -> None:
         with self._lock:
+            if self.limiter is None:
+                self.limiter = twist.instance
+                log.info("sim: obeying the limiter %s", twist.instance or "(no instance id)")
+            elif twist.instance != self.limiter:
+                self.foreign_commands[twist.instance] += 1
+                if sum(self.foreign_commands.values()) in (1, 100, 10_000):
+                    log.error(
+                        "sim: base commands from a second limiter %s ignored (%d so far); "
+                        "obeying %s",
+                        twist.instance,
+                        self.foreign_commands[twist.instance],
+                        self.limiter,
+                    )
+                return
             self._command = (twist.v, twist.omega, self._sim.now)
 
     def _base_command(self, pilot: Twist | None) -> tuple[float, float]:
@@ -134,6 +165,13 @@ class LiveSim:
     def tick(self, now: float = 0.0) -> list[tuple[str, Message]]:
         """One step: the messages to publish now, in order, the clock first.
 
+        The world first moves on over the tick since the last observation, under
+        the command that answered it (received meanwhile), then the new state is
+        observed and published: each command acts over the tick after the frame it
+        answers, as in the lockstep runner's step, whenever the stack answers within
+        a tick. (Observing, then moving under the freshest command, would apply
+        every command a tick late: the answer to this frame is not in yet.)
+
         `now` (monotonic) only ends a `wait_for` that has timed out.
         """
         with self._lock:
@@ -144,13 +182,21 @@ class LiveSim:
                 )
                 self.waiting.clear()
                 self.paused = False
-            out: list[tuple[str, Message]] = [("clock", self.clock())]
             if self.waiting:
-                return out  # the episode's start too waits: the recorder may be loading
-            out += self._pending
-            self._pending = []
+                return [("clock", self.clock())]  # the episode's start waits: the recorder too
             if self.paused:
+                out = [("clock", self.clock()), *self._pending]
+                self._pending = []
                 return out
+            if self._observed:
+                self._sim.advance(*self._base_command(self._pilot))
+                self.ticks += 1
+                if self._sim.done:
+                    self._episode_event("episode_end")
+                    self._sim.new_episode()
+                    self._episode_event("episode_start")
+            out = [("clock", self.clock()), *self._pending]
+            self._pending = []
             obs = self._sim.observe()
             out += [
                 ("sim/truth", obs.truth),
@@ -158,18 +204,13 @@ class LiveSim:
                 ("sensors/rgbd", obs.rgbd),
                 ("base/odom", obs.odom),
             ]
-            pilot = None
+            self._pilot = None
             if self.config.pilot:
-                pilot, selection = self._sim.pilot_act()
+                self._pilot, selection = self._sim.pilot_act()
                 if self.config.pilot_commands:
-                    out.append(("pilot/cmd_vel", pilot))
+                    out.append(("pilot/cmd_vel", self._pilot))
                 out.append(("pilot/target", selection))
-            self._sim.advance(*self._base_command(pilot))
-            self.ticks += 1
-            if self._sim.done:
-                self._episode_event("episode_end")
-                self._sim.new_episode()
-                self._episode_event("episode_start")
+            self._observed = True
             return out
 
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -195,6 +236,7 @@ class LiveSim:
                 self._sim = SimStepper(task, self.sim_config, seed=seed)
                 self._sim.clock_offset = resumed_at
                 self._command = None
+                self._observed = False
                 self._pending.append(
                     ("trial/event", TrialEvent(header=Header(stamp=resumed_at), kind="reset"))
                 )
@@ -228,4 +270,6 @@ class LiveSim:
             "pilot_commands": self.config.pilot and self.config.pilot_commands,
             "ticks": self.ticks,
             "stale_commands": self.stale_commands,
+            "limiter": self.limiter,
+            "foreign_commands": dict(self.foreign_commands),
         }
