@@ -19,8 +19,11 @@ The two runs do not follow the same trajectory: live, a command reaches the base
 a few milliseconds to one tick later than in lockstep (timing jitter), and the
 trajectories part ways after that; the scores are what must agree. One run's
 target accuracy is nearly all or nothing (a wrong person taken when the target
-is hidden, and kept for a minute, costs 0.2-0.3), in lockstep as live, so the
-verdict is on the mean over seeds, with every run shown.
+is hidden, and kept for a minute, costs 0.2-0.3), in lockstep as live, and on
+which seeds it happens depends on the path taken, so the verdict is on the mean
+over seeds, with every run shown: live must not be worse than lockstep by more
+than 0.05 (it may be better: a seed whose lockstep path took a wrong person
+need not take one live).
 """
 
 from __future__ import annotations
@@ -259,7 +262,7 @@ def summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         runs = [r for r in results if r["task"] == task]
         live = [r["live"]["tracking"]["target_accuracy"] for r in runs]
         lock = [r["lockstep"]["tracking"]["target_accuracy"] for r in runs]
-        difference = abs(sum(live) / len(live) - sum(lock) / len(lock))
+        difference = sum(live) / len(live) - sum(lock) / len(lock)
         out[task] = {
             "seeds": [r["seed"] for r in runs],
             "live_mean": round(sum(live) / len(live), 4),
@@ -267,7 +270,8 @@ def summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "live_runs_at_least_0.95": sum(a >= 0.95 for a in live),
             "lockstep_runs_at_least_0.95": sum(a >= 0.95 for a in lock),
             "mean_difference": round(difference, 4),
-            "within_tolerance": difference <= TARGET_ACCURACY_TOLERANCE,
+            # One-sided: what lockstep measures must hold live, not be matched to the digit.
+            "within_tolerance": difference >= -TARGET_ACCURACY_TOLERANCE,
             "stamps_beyond_one_tick": sum(r["stamps"]["beyond_one_tick"] for r in runs),
             "truth_frames_without_tracks": sum(
                 r["live"]["frames"].get("truth", 0) - r["live"]["frames"].get("tracks", 0)
@@ -285,14 +289,14 @@ def markdown(results: list[dict[str, Any]], command: str) -> str:
         "Live: `telesocial up`'s services and router, DBSoC of the task, the Kalman tracker;",
         "lockstep: the same libraries in one process, same task, seed and sim time.",
         "",
-        "| task | seeds | target acc. live (mean) | lockstep (mean) | difference | "
+        "| task | seeds | target acc. live (mean) | lockstep (mean) | live - lockstep | "
         "runs >= 0.95 live | lockstep | stamps beyond one tick | truth frames without tracks |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for task, s in summary(results).items():
         lines.append(
             f"| {task} | {','.join(map(str, s['seeds']))} | {s['live_mean']:.3f} | "
-            f"{s['lockstep_mean']:.3f} | {s['mean_difference']:.3f} | "
+            f"{s['lockstep_mean']:.3f} | {s['mean_difference']:+.3f} | "
             f"{s['live_runs_at_least_0.95']}/{len(s['seeds'])} | "
             f"{s['lockstep_runs_at_least_0.95']}/{len(s['seeds'])} | "
             f"{s['stamps_beyond_one_tick']} | {s['truth_frames_without_tracks']} |"
