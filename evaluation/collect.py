@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from evaluation.perception import PERCEPTIONS
 from services.sim.state import TASKS, Task
 from telesocial.config import ConfigError, load_file, to_dict, with_overrides
 
@@ -39,7 +40,7 @@ def add_collect_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--perception",
-        choices=("ground_truth", "tracker", "naive"),
+        choices=PERCEPTIONS,
         default="ground_truth",
         help="what makes perception/tracks: truth, the Kalman tracker, or its naive baseline",
     )
@@ -70,7 +71,7 @@ def collect(
 ) -> RunSummary:
     """Record `steps` ticks of `task` to `out`; returns the run's summary.
 
-    `perception` names the module that makes perception/tracks (lockstep.PERCEPTIONS);
+    `perception` names the module that makes perception/tracks (evaluation/perception.PERCEPTIONS);
     `command` is the command line to record as the file's origin (with the source revision).
     """
     from evaluation.lockstep import LockstepRunner, make_perception

@@ -23,43 +23,21 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from evaluation.ground_truth import GroundTruthTracks
+from evaluation.perception import PERCEPTIONS, Perception, PerceptionInputs
 from schemas.mcap_io import McapWriter
 from schemas.messages import (
     Clock,
     Detections,
     Header,
     Message,
-    TargetSelection,
     Tracks,
     TrialEvent,
     Twist,
 )
-from services.perception.ground_truth import GroundTruthPerception
 from services.safety.limiter import SafetyLimiter
-from services.sim.state import Task, WorldState
+from services.sim.state import Task
 from services.sim.stepper import Observation, SimConfig, SimStepper
-
-
-@dataclass(frozen=True)
-class PerceptionInputs:
-    """What a perception module may use at one tick.
-
-    `state` and `target_id` are ground truth: only GroundTruthTracks reads
-    them; a real tracker uses the sensor messages and the pilot's selection.
-    """
-
-    laser: Detections
-    rgbd: Detections
-    odom: object
-    selection: TargetSelection | None
-    state: WorldState
-    target_id: int | None
-    stamp: float
-
-
-class Perception(Protocol):
-    def reset(self) -> None: ...
-    def perceive(self, inputs: PerceptionInputs) -> Tracks: ...
 
 
 class Policy(Protocol):
@@ -74,23 +52,6 @@ class Policy(Protocol):
 class Safety(Protocol):
     def reset(self) -> None: ...
     def limit(self, command: Twist, tracks: Tracks, laser: Detections, now: float) -> Twist: ...
-
-
-class GroundTruthTracks:
-    """Perception that reads the truth: every person in laser range, with truth ids."""
-
-    def __init__(self) -> None:
-        self._gt = GroundTruthPerception()
-
-    def reset(self) -> None:
-        self._gt.reset()
-
-    def perceive(self, inputs: PerceptionInputs) -> Tracks:
-        return self._gt.update(inputs.state, inputs.target_id, inputs.stamp)
-
-
-#: Perception modules by name: what `telesocial collect --perception` offers.
-PERCEPTIONS: tuple[str, ...] = ("ground_truth", "tracker", "naive")
 
 
 def make_perception(name: str) -> Perception:

@@ -584,6 +584,26 @@ def render(
     return summary
 
 
+def add_render_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", help="the MCAP recording")
+    parser.add_argument("--out", required=True, help="output video, .mp4 or .gif")
+    parser.add_argument("--episode", type=int, default=None, help="only this episode")
+    parser.add_argument("--fps", type=float, default=10.0, help="frames per second")
+    parser.add_argument("--size", type=int, default=600, help="frame width and height, pixels")
+    parser.add_argument("--frames", metavar="DIR", default=None, help="also write PNG frames")
+    parser.add_argument(
+        "--room",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("W", "D"),
+        help="room width and depth, m (default: as sim/truth says)",
+    )
+    parser.add_argument(
+        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
+    )
+
+
 def render_main(ns: argparse.Namespace) -> int:
     """The `telesocial render` subcommand."""
     options = RenderOptions(

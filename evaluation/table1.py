@@ -94,7 +94,7 @@ def run_task(
     from services.policy.dataset import load_dataset
     from services.policy.registry import create
     from services.policy.train import evaluate, split_of, train_policy
-    from services.policy.training import TrainConfig
+    from services.policy.train_config import TrainConfig
     from telesocial.config import from_dict
 
     dataset = load_dataset(list(data), errors=errors)

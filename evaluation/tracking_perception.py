@@ -1,4 +1,4 @@
-"""The people trackers as lockstep perception modules (evaluation/lockstep.Perception).
+"""The people trackers as lockstep perception modules (evaluation/perception.Perception).
 
 They read only what a live perception service gets: the sensor frames, the
 odometry and the pilot's selection, never the truth fields of PerceptionInputs.
@@ -6,16 +6,12 @@ odometry and the pilot's selection, never the truth fields of PerceptionInputs.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
+from evaluation.perception import PerceptionInputs
 from schemas.messages import Odometry, Tracks
 from services.perception.common import PeopleTracker, pose_of
 from services.perception.config import NaiveConfig, TrackerConfig
 from services.perception.naive import NaiveTracker
 from services.perception.tracker import Tracker
-
-if TYPE_CHECKING:
-    from evaluation.lockstep import PerceptionInputs
 
 
 class TrackerPerception:

@@ -1,4 +1,9 @@
-"""The one error a decoder or validating encoder raises."""
+"""The project's error root, and the one error a decoder or validating encoder raises.
+
+`TelesocialError` lives here, in the package that imports nothing else of the
+project, so that every package can derive from it (telesocial.errors names it
+too).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,13 @@ _PATH = re.compile(r"at `\$(?P<path>[^`]*)`")
 _KEY_PATH = re.compile(r"at `key` in `\$(?P<path>[^`]*)`")
 
 
-class SchemaError(ValueError):
+class TelesocialError(Exception):
+    """The root of every error telesocial raises on purpose: `except TelesocialError`
+    catches any of them. Each keeps the built-in base its callers rely on as well
+    (SchemaError and ConfigError are ValueErrors, RouterError a RuntimeError)."""
+
+
+class SchemaError(TelesocialError, ValueError):
     """Bytes or a value that do not fit a message type.
 
     `field` is the JSON path of the offending field ("header.stamp",

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
-import logging
 import os
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
@@ -16,54 +17,17 @@ from schemas.codec import decode, json_schema
 from schemas.errors import SchemaError
 from schemas.messages import MESSAGE_TYPES
 from schemas.topics import QUERYABLES, TOPICS, relative
+from telesocial.client import add_client_args, client_node
 from telesocial.logs import setup_logging
 from telesocial.monitor import TopModel, render_top
-from telesocial.node import Node, RawSample
+from telesocial.node import RawSample
 from telesocial.provenance import command_line
-from telesocial.zenoh_config import add_zenoh_args, zenoh_args
-
-
-def _client_node(ns: argparse.Namespace, tool: str) -> Node:
-    """A CLI tool's node: no liveliness token, so it never shows up as a service."""
-    try:
-        args = zenoh_args(ns)
-    except ValueError as exc:
-        raise SystemExit(f"telesocial {tool}: {exc}") from None
-    return Node(f"{tool}-{os.getpid()}", args, announce=False, open_timeout=ns.open_timeout)
-
-
-def control_query(
-    ns: argparse.Namespace, tool: str, queryable: str, request: dict[str, object], nobody: str
-) -> int:
-    """Send one control request, print every reply as JSON; 1 if nobody answered (`nobody`
-    says who was expected) or a reply is an error, else 0."""
-    if getattr(ns, "log_level", None) is None:
-        logging.getLogger().setLevel(logging.WARNING)
-    with _client_node(ns, tool) as node:
-        replies = node.query(queryable, request, timeout=ns.timeout)
-    if not replies:
-        print(f"telesocial {tool}: {nobody} answered on {queryable}", file=sys.stderr)
-        return 1
-    code = 0
-    for reply in replies:
-        print(json.dumps(reply.data, indent=2))
-        if not reply.ok or "error" in reply.data:
-            code = 1
-    return code
-
-
-def _add_client_args(parser: argparse.ArgumentParser) -> None:
-    add_zenoh_args(parser)
-    parser.add_argument(
-        "--open-timeout", type=float, default=10.0, help="seconds to wait for the router"
-    )
-
 
 # -- top -----------------------------------------------------------------
 
 
 def cmd_top(ns: argparse.Namespace) -> int:
-    with _client_node(ns, "top") as node:
+    with client_node(ns, "top") as node:
         model = TopModel(node.robot)
         node.subscribe_raw(
             node.key("**"), lambda raw: model.on_sample(raw.key, raw.payload, raw.received)
@@ -99,7 +63,7 @@ def cmd_top(ns: argparse.Namespace) -> int:
 
 def cmd_echo(ns: argparse.Namespace) -> int:
     counts = {"shown": 0, "rejected": 0}
-    with _client_node(ns, "echo") as node:
+    with client_node(ns, "echo") as node:
 
         def show(raw: RawSample) -> None:
             name = relative(node.robot, raw.key) or raw.key
@@ -148,38 +112,114 @@ def cmd_topics(_ns: argparse.Namespace) -> int:
 # -- parser --------------------------------------------------------------
 
 
-def _add_deferred(
-    sub: argparse._SubParsersAction,  # type: ignore[type-arg]
-    name: str,
-    help: str,
-    module: str,
-    add_args: str,
-    main: str,
-) -> None:
-    """A subcommand whose module (and its flags) is imported only when it runs.
+@dataclass(frozen=True)
+class Deferred:
+    """A subcommand that lives outside the core, imported only when it runs.
 
-    For commands that pull in torch: importing it costs seconds, and `telesocial top`
-    must not pay that. Everything after the name, `--help` included, goes to the
-    module's own parser.
+    Most of them pull in torch, OpenCV or the simulator, which cost seconds that
+    `telesocial top` must not pay, and the core must not depend on the packages
+    that build on it. `telesocial --help` lists them from this table; everything
+    after the name, `--help` included, goes to the module's own parser.
     """
 
-    def run(ns: argparse.Namespace) -> int:
-        import importlib
+    name: str
+    help: str
+    module: str
+    add_args: str
+    main: str
 
-        target = importlib.import_module(module)
-        parser = argparse.ArgumentParser(prog=f"telesocial {name}", description=help)
-        getattr(target, add_args)(parser)
+    def run(self, ns: argparse.Namespace) -> int:
+        target = importlib.import_module(self.module)
+        parser = argparse.ArgumentParser(prog=f"telesocial {self.name}", description=self.help)
+        getattr(target, self.add_args)(parser)
         inner = parser.parse_args(ns.rest)
         inner.log_level = ns.log_level
         inner.command_line = ns.command_line
-        return int(getattr(target, main)(inner))
+        return int(getattr(target, self.main)(inner) or 0)
 
-    parser = sub.add_parser(name, help=help, add_help=False)
-    parser.set_defaults(func=run, deferred=True)
+
+#: The subcommands of other packages, in the order `--help` lists them after the core's.
+DEFERRED: tuple[Deferred, ...] = (
+    Deferred(
+        "collect",
+        "record demonstrations in the simulated world",
+        "evaluation.collect",
+        "add_collect_args",
+        "collect_main",
+    ),
+    Deferred(
+        "eval-tracking",
+        "CLEAR-MOT, IDF1 and target accuracy of a recording's tracks",
+        "evaluation.tracking_eval",
+        "add_eval_tracking_args",
+        "eval_tracking_main",
+    ),
+    Deferred(
+        "train",
+        "train a policy on MCAP demonstrations into a self-describing artifact",
+        "services.policy.train",
+        "add_train_args",
+        "train_main",
+    ),
+    Deferred(
+        "table1",
+        "the DBSoC paper's Table I from the repo's data",
+        "evaluation.table1",
+        "add_table1_args",
+        "table1_main",
+    ),
+    Deferred(
+        "plot-outputs",
+        "the DBSoC paper's Fig. 5: predicted vs demonstrated",
+        "evaluation.plot_outputs",
+        "add_plot_outputs_args",
+        "plot_outputs_main",
+    ),
+    Deferred(
+        "record",
+        "control the recorder: start [NAME] | stop | split | status",
+        "services.recorder.cli",
+        "add_record_args",
+        "record_main",
+    ),
+    Deferred(
+        "recover",
+        "rebuild a truncated MCAP recording",
+        "services.recorder.cli",
+        "add_recover_args",
+        "recover_main",
+    ),
+    Deferred(
+        "policy",  # services/policy/CONTROL.md
+        "control the policy service: list | use | shadow | promote | status",
+        "services.policy.control_cli",
+        "add_policy_args",
+        "policy_main",
+    ),
+    Deferred(
+        "render",
+        "draw a recording top-down to MP4 or GIF",
+        "evaluation.render",
+        "add_render_args",
+        "render_main",
+    ),
+)
+
+
+def cmd_estop(ns: argparse.Namespace) -> int:
+    # Engage (or --reset) the safety latch through safety/control; the reply is proof.
+    request = {"op": "reset" if ns.reset else "estop", "reason": ns.reason, "origin": "cli"}
+    with client_node(ns, "estop") as node:
+        replies = node.query("safety/control", request, timeout=ns.timeout)
+    for reply in replies:
+        print(json.dumps(reply.data, indent=2))
+    if not any(r.ok for r in replies):
+        print("telesocial estop: no safety service answered", file=sys.stderr)
+        return 1
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from evaluation.collect import add_collect_args, collect_main
     from telesocial.launcher import add_up_args, up_main
 
     parser = argparse.ArgumentParser(
@@ -193,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.set_defaults(func=up_main)
 
     top = sub.add_parser("top", help="live services and topics (rate, age, rejections)")
-    _add_client_args(top)
+    add_client_args(top)
     top.add_argument("--interval", type=float, default=1.0, help="refresh period, s")
     top.add_argument(
         "--once", type=float, metavar="SECONDS", help="listen this long, print once, exit"
@@ -203,104 +243,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     echo = sub.add_parser("echo", help="print decoded messages of a key (wildcards allowed)")
     echo.add_argument("key", help="key under the robot prefix, e.g. policy/cmd_vel or '**'")
-    _add_client_args(echo)
+    add_client_args(echo)
     echo.add_argument("--count", type=int, default=0, help="exit after N messages")
     echo.add_argument("--timeout", type=float, default=None, help="exit after S seconds")
     echo.add_argument("--no-key", action="store_true", help="print the JSON body only")
     echo.set_defaults(func=cmd_echo)
 
-    schemas = sub.add_parser("schemas", help="export the JSON Schema of every message type")
-    schemas.add_argument("--out", default="schemas/json", help="output folder")
-    schemas.set_defaults(func=cmd_schemas)
-
-    collect = sub.add_parser("collect", help="record demonstrations in the simulated world")
-    add_collect_args(collect)
-    collect.set_defaults(func=collect_main)
-
-    from evaluation.plot_outputs import add_plot_outputs_args, plot_outputs_main
-    from evaluation.table1 import add_table1_args, table1_main
-    from evaluation.tracking_eval import add_eval_tracking_args, eval_tracking_main
-
-    evaltrack = sub.add_parser(
-        "eval-tracking", help="CLEAR-MOT, IDF1 and target accuracy of a recording's tracks"
-    )
-    add_eval_tracking_args(evaltrack)
-    evaltrack.set_defaults(func=eval_tracking_main)
-
-    _add_deferred(
-        sub,
-        "train",
-        "train a policy on MCAP demonstrations into a self-describing artifact",
-        "services.policy.train",
-        "add_train_args",
-        "train_main",
-    )
-
-    table1 = sub.add_parser("table1", help="the DBSoC paper's Table I from the repo's data")
-    add_table1_args(table1)
-    table1.set_defaults(func=table1_main)
-
-    plot = sub.add_parser(
-        "plot-outputs", help="the DBSoC paper's Fig. 5: predicted vs demonstrated"
-    )
-    add_plot_outputs_args(plot)
-    plot.set_defaults(func=plot_outputs_main)
-
-    topics = sub.add_parser("topics", help="print the topic table")
-    topics.set_defaults(func=cmd_topics)
-
-    def cmd_estop(ns: argparse.Namespace) -> int:
-        # Engage (or --reset) the safety latch through safety/control; the reply is proof.
-        request = {"op": "reset" if ns.reset else "estop", "reason": ns.reason, "origin": "cli"}
-        with _client_node(ns, "estop") as node:
-            replies = node.query("safety/control", request, timeout=ns.timeout)
-        for reply in replies:
-            print(json.dumps(reply.data, indent=2))
-        if not any(r.ok for r in replies):
-            print("telesocial estop: no safety service answered", file=sys.stderr)
-            return 1
-        return 0
-
     estop = sub.add_parser("estop", help="engage the safety e-stop latch (or --reset it)")
-    _add_client_args(estop)
+    add_client_args(estop)
     estop.add_argument("--reset", action="store_true", help="release the latch")
     estop.add_argument("--reason", default="", help="why, recorded in the safety status")
     estop.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a reply")
     estop.set_defaults(func=cmd_estop)
 
-    from services.recorder.cli import add_record_parser
+    schemas = sub.add_parser("schemas", help="export the JSON Schema of every message type")
+    schemas.add_argument("--out", default="schemas/json", help="output folder")
+    schemas.set_defaults(func=cmd_schemas)
 
-    add_record_parser(sub)  # `record start|stop|split|status` and `recover IN OUT`
+    topics = sub.add_parser("topics", help="print the topic table")
+    topics.set_defaults(func=cmd_topics)
 
-    from services.policy.control_cli import add_policy_parser
-
-    add_policy_parser(sub)  # `policy list|use|shadow|promote|status` (services/policy/CONTROL.md)
-
-    def cmd_render(ns: argparse.Namespace) -> int:
-        # Imported here: OpenCV would slow every other subcommand's start.
-        from evaluation.render import render_main
-
-        return render_main(ns)
-
-    render = sub.add_parser("render", help="draw a recording top-down to MP4 or GIF")
-    render.add_argument("file", help="the MCAP recording")
-    render.add_argument("--out", required=True, help="output video, .mp4 or .gif")
-    render.add_argument("--episode", type=int, default=None, help="only this episode")
-    render.add_argument("--fps", type=float, default=10.0, help="frames per second")
-    render.add_argument("--size", type=int, default=600, help="frame width and height, pixels")
-    render.add_argument("--frames", metavar="DIR", default=None, help="also write PNG frames")
-    render.add_argument(
-        "--room",
-        type=float,
-        nargs=2,
-        default=None,
-        metavar=("W", "D"),
-        help="room width and depth, m (default: as sim/truth says)",
-    )
-    render.add_argument(
-        "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
-    )
-    render.set_defaults(func=cmd_render)
+    for deferred in DEFERRED:
+        command = sub.add_parser(deferred.name, help=deferred.help, add_help=False)
+        command.set_defaults(func=deferred.run, deferred=True)
     return parser
 
 

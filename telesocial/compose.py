@@ -35,6 +35,8 @@ from typing import Any, Literal, cast, get_args
 
 import yaml
 
+from telesocial.errors import TelesocialError
+
 RestartPolicy = Literal["no", "always", "on-failure", "unless-stopped"]
 RESTART_POLICIES: tuple[str, ...] = get_args(RestartPolicy)
 
@@ -43,7 +45,7 @@ ROUTER_IMAGE = "eclipse/zenoh"
 IMPLICIT_NETWORKS = frozenset({"default"})
 
 
-class ComposeError(ValueError):
+class ComposeError(TelesocialError, ValueError):
     """A compose file is unreadable or invalid. Names the service and field where it can."""
 
     def __init__(

@@ -16,10 +16,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
+from telesocial.errors import TelesocialError
+
 C = TypeVar("C")
 
 
-class ConfigError(ValueError):
+class ConfigError(TelesocialError, ValueError):
     """A config key or value that does not fit; `path` is the dotted key."""
 
     def __init__(self, path: str, reason: str) -> None:

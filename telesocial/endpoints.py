@@ -33,6 +33,7 @@ from schemas.messages import Message
 from schemas.topics import Topic
 from telesocial.inbox import Inbox
 from telesocial.instances import parse_alive
+from telesocial.logs import RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -58,18 +59,6 @@ def encoding_for(message_type: type[Message]) -> zenoh.Encoding:
 def _schema_of(encoding: str) -> str:
     """'application/json;telesocial.Twist' -> 'telesocial.Twist' ('' if none)."""
     return encoding.partition(";")[2]
-
-
-class _RateLimitedLog:
-    """Log the first few occurrences of a problem, then every 100th."""
-
-    def __init__(self) -> None:
-        self.count = 0
-
-    def __call__(self, level: int, msg: str, *args: object) -> None:
-        self.count += 1
-        if self.count <= 5 or self.count % 100 == 0:
-            log.log(level, msg + " (%d so far)", *args, self.count)
 
 
 @dataclass(frozen=True)
@@ -191,7 +180,7 @@ class _Worker(Generic[T]):
         self.handled = 0
         self.rejected = 0
         self.errors = 0
-        self._warn_error = _RateLimitedLog()
+        self._warn_error = RateLimitedLog(log)
         self._thread: threading.Thread | None = None
         if threaded:
             name = f"{type(self).__name__}-{self.key}"
@@ -262,7 +251,7 @@ class Subscription(_Worker[RawSample], Generic[M]):
         self.key = full_key
         self.type = message_type
         self._handler = handler
-        self._warn_reject = _RateLimitedLog()
+        self._warn_reject = RateLimitedLog(log)
         super().__init__(capacity, stop, threaded=handler is not None)
         if state:
             # The publishers' cached last sample now, and that of any publisher seen later.

@@ -17,12 +17,13 @@ import socket
 from typing import Any
 
 from schemas.topics import ALIVE, key
+from telesocial.errors import TelesocialError
 
 #: A key chunk holds no '/', '*', '$', '?', '#'; a host name has none, but be safe.
 _UNSAFE = re.compile(r"[^A-Za-z0-9._:-]")
 
 
-class DuplicateServiceError(RuntimeError):
+class DuplicateServiceError(TelesocialError, RuntimeError):
     """Another instance of this service is alive under the same robot prefix."""
 
 

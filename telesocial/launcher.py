@@ -61,6 +61,7 @@ from typing import IO, Any, TextIO
 from schemas.topics import ROBOT_ENV, default_robot, validate_robot
 from telesocial import lifeline
 from telesocial.compose import ComposeError, ServiceSpec, load_compose, start_order
+from telesocial.errors import TelesocialError
 from telesocial.instances import alive_key, describe, instance_id, live_instances, split_instance
 from telesocial.zenoh_config import CONNECT_ENV, DEFAULT_ROUTER
 
@@ -438,7 +439,7 @@ class Supervisor:
 # -------------------------------------------------------------------- router
 
 
-class RouterError(RuntimeError):
+class RouterError(TelesocialError, RuntimeError):
     pass
 
 

@@ -13,6 +13,8 @@ import threading
 import time
 from collections.abc import Callable
 
+from telesocial.logs import worth_logging
+
 log = logging.getLogger(__name__)
 
 
@@ -57,7 +59,7 @@ class RateLoop:
                 self._fn()
             except Exception:
                 self.errors += 1
-                if self.errors <= 5 or self.errors % 100 == 0:
+                if worth_logging(self.errors):
                     log.exception("loop %s: tick failed (%d errors so far)", self.name, self.errors)
             self.ticks += 1
             finished = self._clock()

@@ -8,7 +8,32 @@ and nothing of the simulation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+
+
+def ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:
+    """`current` moved towards `target` over `dt`: |value| grows at most `accel`·dt and
+    shrinks at most `decel`·dt.
+
+    Through zero (forward to reverse) it brakes to a stop at `decel` and spends the
+    rest of the step speeding up at `accel`, as a base does. The one rule for the
+    base itself (the simulated world), the safety limiter and the expert's hand.
+    """
+    if current * target < 0:
+        t_stop = abs(current) / decel
+        if t_stop >= dt:
+            return current - math.copysign(decel * dt, current)
+        rest = min(abs(target), accel * (dt - t_stop))
+        return math.copysign(rest, target)
+    if abs(target) > abs(current):
+        return current + max(-accel * dt, min(accel * dt, target - current))
+    return current + max(-decel * dt, min(decel * dt, target - current))
+
+
+def slew(current: float, target: float, rate: float, dt: float) -> float:
+    """`current` moved towards `target` by at most `rate`·dt (the turn rate's ramp)."""
+    return current + max(-rate * dt, min(rate * dt, target - current))
 
 
 @dataclass(frozen=True)
@@ -41,3 +66,16 @@ class RobotLimits:
         for name in ("omega_max", "accel", "decel", "alpha", "radius"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+    def clamp(self, v: float, omega: float) -> tuple[float, float]:
+        """(v, ω) inside the velocity envelope."""
+        return min(self.v_max, max(self.v_min, v)), min(self.omega_max, max(-self.omega_max, omega))
+
+    def ramp(
+        self, v: float, omega: float, v_target: float, omega_target: float, dt: float
+    ) -> tuple[float, float]:
+        """The velocities one step of `dt` can reach from (v, ω) towards the targets."""
+        return (
+            ramp(v, v_target, self.accel, self.decel, dt),
+            slew(omega, omega_target, self.alpha, dt),
+        )

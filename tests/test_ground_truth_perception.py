@@ -1,4 +1,4 @@
-"""services/perception/ground_truth.py: the Track convention, targets, ages, range."""
+"""The Track convention (services/perception/tracks.py) and ground-truth tracks: ids, ages."""
 
 from __future__ import annotations
 
@@ -6,12 +6,9 @@ import math
 
 import pytest
 
+from evaluation.ground_truth import GroundTruthConfig, GroundTruthPerception
 from schemas.codec import encode
-from services.perception.ground_truth import (
-    GroundTruthConfig,
-    GroundTruthPerception,
-    make_track,
-)
+from services.perception.tracks import make_track
 from services.sim.state import Person, RobotState, WorldState
 from telesocial.config import ConfigError
 

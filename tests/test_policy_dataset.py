@@ -9,7 +9,7 @@ import pytest
 
 from schemas.mcap_io import McapWriter, read_by_topic
 from schemas.messages import Header, Tracks, TrialEvent, Twist
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 from services.policy.dataset import load_dataset, split_episodes
 from telesocial.config import ConfigError
 from tests.helpers import collect_short_episodes
@@ -142,7 +142,7 @@ def test_the_split_is_by_whole_episode_seeded_and_leak_free(follow_mcap: Path) -
 
 def test_training_records_the_split_it_used(follow_mcap: Path) -> None:
     from services.policy.train import train_policy
-    from services.policy.training import TrainConfig
+    from services.policy.train_config import TrainConfig
 
     dataset = load_dataset([follow_mcap])
     result = train_policy(

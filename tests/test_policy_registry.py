@@ -32,7 +32,7 @@ from services.policy.registry import (
     policy_class,
 )
 from services.policy.train import train_policy
-from services.policy.training import TrainConfig
+from services.policy.train_config import TrainConfig
 from tests.helpers import collect_short_episodes
 
 LEARNED = ["conv", "dbsoc", "gbr", "lstm"]

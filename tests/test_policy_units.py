@@ -10,12 +10,13 @@ import torch
 from torch.nn import functional as F
 
 from schemas.messages import Header, Tracks
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 from services.policy.features import people_features, stack_history
 from services.policy.gbr import PackedTrees
 from services.policy.nets import ConvStack, RecurrentHead, max_pool2
 from services.policy.painting import PERSON, TARGET, PaintConfig, Painter
-from services.policy.training import TrainConfig, tbptt_sequences, windowed_sequences
+from services.policy.train_config import TrainConfig
+from services.policy.training import tbptt_sequences, windowed_sequences
 from telesocial.config import ConfigError
 
 

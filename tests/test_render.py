@@ -28,7 +28,7 @@ from schemas.messages import (
     TrialEvent,
     Twist,
 )
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 
 FRAMES = 12
 DT = 0.1

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from schemas.messages import Detection, Detections, EStop, Header, Tracks, Twist
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 from services.safety import SafetyConfig, SafetyLimiter
 from telesocial.config import ConfigError, from_dict
 

@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 from schemas.codec import encode
 from schemas.messages import Detection, Detections, Header, Tracks, Twist
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 from services.safety import SafetyConfig, SafetyLimiter
 
 EXAMPLES = 500

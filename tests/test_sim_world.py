@@ -20,9 +20,9 @@ from services.sim.world import (
     World,
     WorldConfig,
     advance_robot,
-    limit_velocity,
 )
 from telesocial.config import ConfigError, from_dict, with_overrides
+from telesocial.robot import ramp
 
 LIMITS = RobotLimits()
 DT = WorldConfig().dt
@@ -91,8 +91,8 @@ def test_robot_obeys_velocity_and_acceleration_limits() -> None:
     current=st.floats(-0.2, 0.6),
     target=st.floats(-0.2, 0.6),
 )
-def test_limit_velocity_reaches_towards_target_within_bounds(current: float, target: float) -> None:
-    new = limit_velocity(current, target, LIMITS.accel, LIMITS.decel, DT)
+def test_ramp_reaches_towards_target_within_bounds(current: float, target: float) -> None:
+    new = ramp(current, target, LIMITS.accel, LIMITS.decel, DT)
     # Never past the target, never faster than the larger rate allows.
     assert min(current, target) - EPS <= new <= max(current, target) + EPS
     assert abs(new - current) <= LIMITS.decel * DT + EPS

@@ -19,7 +19,7 @@ from evaluation.tracking_eval import (
 )
 from schemas.mcap_io import McapWriter
 from schemas.messages import Detections, Header, PersonTruth, Pose, SimTruth, Tracks
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 from services.sim.sensors import SensorConfig
 
 

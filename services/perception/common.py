@@ -2,7 +2,7 @@
 
 Trackers keep their state in the odom frame, so the robot's own motion does
 not look like people moving, and answer in the robot frame at the frame's
-stamp (the Track convention of services/perception/ground_truth.py).
+stamp (the Track convention of services/perception/tracks.py).
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ from services.perception.common import (
     rotate_to_robot,
 )
 from services.perception.config import NaiveConfig
-from services.perception.ground_truth import make_track
+from services.perception.tracks import make_track
 
 
 @dataclass

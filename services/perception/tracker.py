@@ -28,7 +28,7 @@ One frame (`step`):
    bridge do not cost the person their identity;
 4. the target (services/perception/target.py) follows the pilot's selection;
 5. the confirmed tracks seen within `publish_max_gap` (and the target, always)
-   go out in the robot frame, by services/perception/ground_truth.make_track.
+   go out in the robot frame, by services/perception/tracks.make_track.
 
 Every threshold is a TrackerConfig field (services/perception/config.py, with
 the table of defaults and why).
@@ -51,9 +51,9 @@ from schemas.messages import Detections, Header, TargetSelection, Track, Tracks
 from services.perception.association import gnn
 from services.perception.common import ChoiceFilter, PeopleTracker, Pose2D, detection_arrays
 from services.perception.config import TrackerConfig
-from services.perception.ground_truth import make_track
 from services.perception.kalman import FilterBank
 from services.perception.target import TargetKeeper, TrackView
+from services.perception.tracks import make_track
 
 log = logging.getLogger(__name__)
 

@@ -27,12 +27,14 @@ from typing import Any
 
 import numpy as np
 
+from telesocial.errors import TelesocialError
+
 FORMAT = "telesocial.policy.artifact/1"
 MANIFEST = "manifest.json"
 WEIGHTS = "weights.npz"
 
 
-class ArtifactError(Exception):
+class ArtifactError(TelesocialError):
     """An artifact that is missing, corrupt or does not match its own manifest."""
 
 

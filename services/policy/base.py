@@ -18,20 +18,20 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from schemas.messages import Tracks
+from services.policy.train_config import Log
 from telesocial.robot import RobotLimits
 
 if TYPE_CHECKING:
     from services.policy.dataset import Episode
-    from services.policy.training import TrainConfig
+    from services.policy.train_config import TrainConfig
 
 LIMITS = RobotLimits()
-Log = Callable[[str], None]
 
 
 def clip_command(v: float, omega: float, limits: RobotLimits = LIMITS) -> tuple[float, float]:

@@ -26,13 +26,14 @@ from services.policy.registry import (
     load_artifact,
     policy_class,
 )
+from telesocial.errors import TelesocialError
 
 #: How deep under the model directory artifacts are looked for (models/task/name/).
 SCAN_DEPTH = 3
 MIN_HASH_PREFIX = 6
 
 
-class LoadError(Exception):
+class LoadError(TelesocialError):
     """A spec that cannot be run: unknown policy, missing/corrupt/mismatched artifact."""
 
 

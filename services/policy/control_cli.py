@@ -7,28 +7,19 @@ import argparse
 import sys
 from typing import Any
 
+from telesocial.client import add_client_args, control_query
+
 OPS = ("list", "use", "shadow", "promote", "status")
 
 
-def add_policy_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Add `policy` to the `telesocial` subcommands."""
-    parser = sub.add_parser(
-        "policy", help="control the policy service: list | use | shadow | promote | status"
-    )
-    add_policy_args(parser)
-    parser.set_defaults(func=policy_main)
-
-
 def add_policy_args(parser: argparse.ArgumentParser) -> None:
-    from telesocial.cli import _add_client_args
-
     parser.add_argument("op", choices=OPS)
     parser.add_argument("spec", nargs="?", default=None, help="NAME[@ARTIFACT] (use, shadow)")
     parser.add_argument("--stop", action="store_true", help="shadow: stop the shadow policy")
     parser.add_argument(
         "--no-wait", action="store_true", help="use/shadow: reply at once, do not wait the swap"
     )
-    _add_client_args(parser)
+    add_client_args(parser)
     parser.add_argument("--timeout", type=float, default=20.0, help="seconds to wait for a reply")
 
 
@@ -49,8 +40,6 @@ def request_of(ns: argparse.Namespace) -> dict[str, Any]:
 
 def policy_main(ns: argparse.Namespace) -> int:
     """Send the query, print the reply; 1 if nobody answered or the service refused."""
-    from telesocial.cli import control_query
-
     try:
         request = request_of(ns)
     except ValueError as exc:

@@ -33,7 +33,8 @@ from services.policy.nets import ConvNet, init_output_bias
 from services.policy.painting import PaintConfig, Painter
 from services.policy.recurrent import build_seeded, export_module, restore_module
 from services.policy.registry import register
-from services.policy.training import TrainConfig, fit_frames, mse
+from services.policy.train_config import TrainConfig
+from services.policy.training import fit_frames, mse
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,8 @@ from services.policy.artifact import ArtifactError
 from services.policy.base import LearnedPolicy, Log, clip_command, clip_commands
 from services.policy.features import N_PERSON, episode_features, people_features, stack_history
 from services.policy.registry import register
-from services.policy.training import TrainConfig, mse
+from services.policy.train_config import TrainConfig
+from services.policy.training import mse
 from telesocial.config import ConfigError
 
 ARRAYS = ("feature", "threshold", "left", "right", "value", "roots", "tree_output", "base")

@@ -23,7 +23,8 @@ from schemas.messages import Tracks
 from services.policy.artifact import ArtifactError
 from services.policy.base import LearnedPolicy, Log, clip_command, clip_commands
 from services.policy.nets import LSTMState, RecurrentHead, init_output_bias
-from services.policy.training import TrainConfig, fit_sequences, mse
+from services.policy.train_config import TrainConfig
+from services.policy.training import fit_sequences, mse
 
 
 def build_seeded(build: Any, seed: int) -> nn.Module:

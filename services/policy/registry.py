@@ -1,9 +1,9 @@
 """Policies by name: `create(name, **config)`, `load_artifact(path)`, `known_policies()`.
 
-Each policy module registers its class with `@register("name")`. The built-in
-modules are imported on first use of the registry, not when this module is
-imported, so that a process that only needs the names or the hard-coded
-controller does not pay for importing torch before it asks.
+Each policy module registers its class with `@register("name")`. A built-in
+policy's module is imported when that policy is first asked for, not before:
+the names come from the table below, so a process that only needs the names or
+the hard-coded controller never imports torch (four of the five need it).
 """
 
 from __future__ import annotations
@@ -16,20 +16,20 @@ from typing import Any, TypeVar
 from services.policy.artifact import ArtifactError, read_artifact
 from services.policy.base import LearnedPolicy, Policy, check_policy_class
 from telesocial.config import ConfigError, from_dict
+from telesocial.errors import TelesocialError
 
 P = TypeVar("P", bound=type[Policy])
 
-#: The modules that register the built-in policies, imported on first use.
-BUILTIN_MODULES: tuple[str, ...] = (
-    "services.policy.hardcoded",
-    "services.policy.dbsoc",
-    "services.policy.lstm",
-    "services.policy.conv",
-    "services.policy.gbr",
-)
+#: The built-in policies and the module that registers each, imported on first use.
+BUILTINS: dict[str, str] = {
+    "hardcoded": "services.policy.hardcoded",
+    "dbsoc": "services.policy.dbsoc",
+    "lstm": "services.policy.lstm",
+    "conv": "services.policy.conv",
+    "gbr": "services.policy.gbr",
+}
 
 _REGISTRY: dict[str, type[Policy]] = {}
-_loaded = False
 
 __all__ = [
     "ArtifactError",
@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 
-class UnknownPolicyError(ValueError):
+class UnknownPolicyError(TelesocialError, ValueError):
     """A policy name nobody registered; the message lists the known ones."""
 
     def __init__(self, name: str, known: list[str]) -> None:
@@ -66,26 +66,25 @@ def register(name: str) -> Callable[[P], P]:
     return decorate
 
 
-def _load_builtins() -> None:
-    global _loaded
-    if not _loaded:
-        for module in BUILTIN_MODULES:
-            importlib.import_module(module)
-        _loaded = True
+def _registered(name: str) -> type[Policy] | None:
+    """The class registered as `name`, importing its built-in module if need be."""
+    if name not in _REGISTRY and name in BUILTINS:
+        importlib.import_module(BUILTINS[name])
+        if name not in _REGISTRY:
+            raise RuntimeError(f"{BUILTINS[name]} did not register policy {name!r}")
+    return _REGISTRY.get(name)
 
 
 def known_policies() -> list[str]:
-    """Every registered policy name, sorted."""
-    _load_builtins()
-    return sorted(_REGISTRY)
+    """Every policy name, built-in or registered, sorted; imports no policy module."""
+    return sorted(set(BUILTINS) | set(_REGISTRY))
 
 
 def policy_class(name: str) -> type[Policy]:
-    _load_builtins()
-    try:
-        return _REGISTRY[name]
-    except KeyError:
-        raise UnknownPolicyError(name, known_policies()) from None
+    cls = _registered(name)
+    if cls is None:
+        raise UnknownPolicyError(name, known_policies())
+    return cls
 
 
 def create(name: str, **config: Any) -> Policy:
@@ -105,8 +104,7 @@ def load_artifact(path: str | Path) -> Policy:
     """
     manifest, arrays = read_artifact(path)
     name = manifest["policy"]
-    _load_builtins()
-    cls = _REGISTRY.get(name)
+    cls = _registered(name)
     if cls is None:
         raise ArtifactError(f"{path}: policy {name!r} is not known (known: {known_policies()})")
     if not issubclass(cls, LearnedPolicy):

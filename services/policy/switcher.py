@@ -51,6 +51,7 @@ from schemas.messages import Header, PolicyStatus, Tracks, TrialEvent, Twist
 from services.policy.base import LIMITS, Policy, clip_command
 from services.policy.catalog import LoadError, Spec, parse_spec
 from telesocial.config import ConfigError
+from telesocial.errors import TelesocialError
 
 #: What the service keeps at least, so that warm-up covers the paper's 20-step history.
 MIN_HISTORY = 20
@@ -103,11 +104,11 @@ class SwitcherConfig:
                 raise ConfigError(name, f"must be in [1, 1000000], got {getattr(self, name)!r}")
 
 
-class ValidationError(Exception):
+class ValidationError(TelesocialError):
     """A candidate whose warm-up output is not finite or leaves the base's envelope."""
 
 
-class BusyError(Exception):
+class BusyError(TelesocialError):
     """A swap or shadow request while another is being prepared."""
 
 

@@ -31,7 +31,7 @@ from schemas.errors import SchemaError
 from schemas.mcap_io import OnError, rejections_line
 from services.policy.base import LearnedPolicy, Log, Policy
 from services.policy.dataset import Dataset, Episode, Split, load_dataset, split_episodes
-from services.policy.training import TrainConfig
+from services.policy.train_config import TrainConfig
 from telesocial.config import ConfigError, from_dict, load_file, to_dict
 
 TASKS = ("group", "follow", "approach")

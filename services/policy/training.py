@@ -24,24 +24,7 @@ metric Table I reports. Adam. Early stopping on the validation episodes' MSE,
 computed by the policy's own offline evaluation (the serving semantics); the
 best epoch's weights are kept.
 
-    field           default  why
-    seed            0        initial weights, batch order, split
-    epochs          30       a cap: early stopping ends sooner
-    patience        5        epochs without a better validation MSE before stopping
-    lr              1e-3     Adam's default
-    batch_size      4        sequences per update: 4 × 40 = 160 loss steps, ~120 updates
-                             an epoch on the paper-size group data (with 8 × 60 the LSTMs
-                             sat on their first plateau until early stopping ended them)
-    seq_len         40       loss steps per sequence; with 20 steps of burn-in that is
-                             1.5 frames computed per sample (20 windowed)
-    window_batch    32       windows per update in windowed mode
-    frame_batch     128      frames per update for the memoryless CONV
-    grad_clip       1.0      gradient norm cap: LSTMs spike now and then early on
-    max_minutes     0        wall-time cap (0: none); the best epoch so far is kept
-    threads         1        torch threads: the machine is shared, and 2 threads ran
-                             slower than 1 here
-    test_fraction   0.2      the paper's 20 % of the data, as whole episodes
-    val_fraction    0.1      of the rest, for early stopping only
+The settings (TrainConfig, field by field) are in services/policy/train_config.py.
 """
 
 from __future__ import annotations
@@ -51,55 +34,13 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from services.policy.base import Log
-from telesocial.config import ConfigError
-
-Mode = Literal["tbptt", "windowed"]
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    seed: int = 0
-    epochs: int = 30
-    patience: int = 5
-    lr: float = 1e-3
-    batch_size: int = 4
-    seq_len: int = 40
-    window_batch: int = 32
-    frame_batch: int = 128
-    grad_clip: float = 1.0
-    max_minutes: float = 0.0
-    threads: int = 1
-    test_fraction: float = 0.2
-    val_fraction: float = 0.1
-    mode: Mode = "tbptt"
-
-    def __post_init__(self) -> None:
-        positive = ("epochs", "batch_size", "seq_len", "window_batch", "frame_batch", "threads")
-        for name in positive:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(name, f"must be an integer >= 1, got {value!r}")
-        if not isinstance(self.patience, int) or self.patience < 1:
-            raise ConfigError("patience", f"must be an integer >= 1, got {self.patience!r}")
-        if not self.lr > 0:
-            raise ConfigError("lr", f"must be > 0, got {self.lr!r}")
-        if not self.grad_clip > 0:
-            raise ConfigError("grad_clip", f"must be > 0, got {self.grad_clip!r}")
-        if not self.max_minutes >= 0:
-            raise ConfigError("max_minutes", f"must be >= 0, got {self.max_minutes!r}")
-        if not 0 < self.test_fraction < 1:
-            raise ConfigError("test_fraction", f"must be in (0, 1), got {self.test_fraction!r}")
-        if not 0 <= self.val_fraction < 1:
-            raise ConfigError("val_fraction", f"must be in [0, 1), got {self.val_fraction!r}")
-        if self.mode not in ("tbptt", "windowed"):
-            raise ConfigError("mode", f"must be 'tbptt' or 'windowed', got {self.mode!r}")
+from services.policy.train_config import Log, TrainConfig
 
 
 def mse(pred: np.ndarray, target: np.ndarray) -> float:

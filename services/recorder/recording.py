@@ -54,6 +54,7 @@ from schemas.errors import SchemaError
 from schemas.mcap_io import Compression, McapWriter
 from schemas.messages import Header, TrialEvent
 from schemas.topics import DEFAULT_ROBOT, TOPICS, validate_robot
+from telesocial.errors import TelesocialError
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
 _SEQ_MASK = 2**32 - 1
 
 
-class RecorderError(Exception):
+class RecorderError(TelesocialError):
     """The recorder's one error type: a bad request or config, an unusable file.
 
     Control requests that fail reply {"error": str(exc)}; `recover` raises its

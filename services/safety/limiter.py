@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 from schemas.messages import Detections, EStop, Header, SafetyStatus, Tracks, Twist
 from services.safety.config import SafetyConfig
+from telesocial.logs import worth_logging
+from telesocial.robot import ramp, slew
 
 log = logging.getLogger(__name__)
 
@@ -65,22 +67,6 @@ class _Points:
 
 def _finite(*values: float) -> bool:
     return all(isinstance(v, int | float) and math.isfinite(v) for v in values)
-
-
-def ramp(current: float, target: float, up: float, down: float) -> float:
-    """`current` towards `target`: |value| grows at most `up`, shrinks at most `down`.
-
-    Through zero it brakes to zero first (at `down`) and spends what is left of
-    the step's budget speeding up the other way, as the base itself does.
-    """
-    if current * target < 0:
-        if abs(current) > down:
-            return current - math.copysign(down, current)
-        rest = (1.0 - abs(current) / down) * up if down > 0 else 0.0
-        return math.copysign(min(abs(target), rest), target)
-    if abs(target) > abs(current):
-        return current + max(-up, min(up, target - current))
-    return current + max(-down, min(down, target - current))
 
 
 class SafetyLimiter:
@@ -141,7 +127,7 @@ class SafetyLimiter:
             self._count(f"rejected_{source}")
             setattr(self, f"_{source}", None)
             rejected = self.counters[f"rejected_{source}"]
-            if rejected <= 5 or rejected % 100 == 0:  # a flood must not flood the log too
+            if worth_logging(rejected):
                 log.warning(
                     "rejected a %s command: v=%r omega=%r (%d so far)",
                     source,
@@ -266,8 +252,8 @@ class SafetyLimiter:
                 if (current > 0 and v_hi <= 0) or (current < 0 and v_lo >= 0):
                     current = 0.0
                     reasons.append("hard_stop")
-            v = ramp(current, v_t, cfg.accel * dt, cfg.decel * dt)
-            w = self._omega + max(-cfg.alpha * dt, min(cfg.alpha * dt, w_t - self._omega))
+            v = ramp(current, v_t, cfg.accel, cfg.decel, dt)
+            w = slew(self._omega, w_t, cfg.alpha, dt)
             if abs(v - v_t) > 1e-9:
                 reasons.append("accel" if abs(v_t) > abs(v) and v * v_t >= 0 else "decel")
             if abs(w - w_t) > 1e-9:

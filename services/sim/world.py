@@ -26,6 +26,7 @@ from services.sim.scenarios import (
     ClutterConfig,
     FollowConfig,
     GroupConfig,
+    Room,
     Scenario,
     make_scenario,
 )
@@ -78,6 +79,10 @@ class WorldConfig:
         if self.dt <= 0 or self.substeps < 1 or self.person_radius <= 0:
             raise ValueError("dt and person_radius must be positive and substeps at least 1")
 
+    def room(self) -> Room:
+        """The part of this config every scenario reads."""
+        return Room(self.width, self.depth, self.dt, self.person_radius, self.robot, self.clutter)
+
 
 class World:
     """One task's simulated world; `reset` starts an episode, `step` advances it."""
@@ -99,7 +104,8 @@ class World:
         self._rng = np.random.default_rng(np.random.SeedSequence([self.seed, episode]))
         self._scenario: Scenario = make_scenario(self.task)
         self._walking = SocialForce(self.config.walking)
-        self._state = self._scenario.reset(self._rng, self.config)
+        own = getattr(self.config, self.task)  # the task's config: config.group, ...
+        self._state = self._scenario.reset(self._rng, self.config.room(), own)
         self._state.episode = episode
         self._state.t = 0.0
         self._state.collision = False
@@ -173,23 +179,6 @@ def collides(state: WorldState) -> bool:
     )
 
 
-def limit_velocity(current: float, target: float, accel: float, decel: float, dt: float) -> float:
-    """`current` moved towards `target`, speeding up at most `accel`, slowing at most `decel`.
-
-    Through zero (forward to reverse) it brakes to a stop at `decel` and spends
-    the rest of the step speeding up at `accel`.
-    """
-    if current * target < 0:
-        t_stop = abs(current) / decel
-        if t_stop >= dt:
-            return current - math.copysign(decel * dt, current)
-        rest = min(abs(target), accel * (dt - t_stop))
-        return math.copysign(rest, target)
-    if abs(target) > abs(current):
-        return current + max(-accel * dt, min(accel * dt, target - current))
-    return current + max(-decel * dt, min(decel * dt, target - current))
-
-
 def advance_robot(
     robot: RobotState,
     v_cmd: float,
@@ -200,11 +189,8 @@ def advance_robot(
     depth: float,
 ) -> None:
     """Clamp, rate-limit and integrate one step of the unicycle (in place)."""
-    v_target = min(limits.v_max, max(limits.v_min, v_cmd))
-    w_target = min(limits.omega_max, max(-limits.omega_max, omega_cmd))
-    v = limit_velocity(robot.v, v_target, limits.accel, limits.decel, dt)
-    dw = max(-limits.alpha * dt, min(limits.alpha * dt, w_target - robot.omega))
-    omega = robot.omega + dw
+    v_target, w_target = limits.clamp(v_cmd, omega_cmd)
+    v, omega = limits.ramp(robot.v, robot.omega, v_target, w_target, dt)
     theta = robot.theta
     if abs(omega) > 1e-9:
         # Exact arc of constant (v, ω) over the step.

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from services.sim.scenarios.approach import ApproachConfig, ApproachScenario
-from services.sim.scenarios.common import BystanderConfig, ClutterConfig, Scenario
+from services.sim.scenarios.common import BystanderConfig, ClutterConfig, Room, Scenario
 from services.sim.scenarios.follow import FollowConfig, FollowScenario
 from services.sim.scenarios.group import GroupConfig, GroupScenario
 
@@ -35,6 +35,7 @@ __all__ = [
     "FollowScenario",
     "GroupConfig",
     "GroupScenario",
+    "Room",
     "Scenario",
     "make_scenario",
 ]

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from services.sim.scenarios.common import (
     Ids,
     Point,
+    Room,
     Scenario,
     _check_range,
     clearance,
@@ -41,9 +41,6 @@ from services.sim.scenarios.common import (
     uniform,
 )
 from services.sim.state import Group, Person, RobotState, WorldState
-
-if TYPE_CHECKING:
-    from services.sim.world import WorldConfig
 
 VARIANTS = {1: "1-interacting", 2: "2-side-by-side", 3: "3-apart"}
 
@@ -91,29 +88,29 @@ class ApproachConfig:
             raise ValueError("reach_distance and return_distance must be positive")
 
 
-class ApproachScenario(Scenario):
+class ApproachScenario(Scenario[ApproachConfig]):
     task = "approach"
     moves_people = False
 
-    def reset(self, rng: np.random.Generator, config: WorldConfig) -> WorldState:
-        self.cfg = cfg = config.approach
+    def reset(self, rng: np.random.Generator, room: Room, config: ApproachConfig) -> WorldState:
+        self.cfg = cfg = config
         self.reached = False
         self.returned = False
         self.configuration = int(rng.choice(cfg.configurations))
         ids = Ids()
-        margin = max(cfg.wall_margin, config.robot.radius + 0.1)
+        margin = max(cfg.wall_margin, room.robot.radius + 0.1)
         for _ in range(200):
-            start, target, heading = self._path(rng, config, margin)
+            start, target, heading = self._path(rng, room, margin)
             spots = self._confederates(rng, start, target)
-            r = config.person_radius + 0.05
-            if all(inside(p[:2], config.width, config.depth, r) for p in spots):
+            r = room.person_radius + 0.05
+            if all(inside(p[:2], room.width, room.depth, r) for p in spots):
                 break
         target_facing = math.atan2(start[1] - target[1], start[0] - target[0])
-        people = [_standing(ids.new(), target, target_facing, "target", None, config.person_radius)]
+        people = [_standing(ids.new(), target, target_facing, "target", None, room.person_radius)]
         for x, y, facing in spots:
             group = 0 if self.configuration == 1 else None
             people.append(
-                _standing(ids.new(), (x, y), facing, "confederate", group, config.person_radius)
+                _standing(ids.new(), (x, y), facing, "confederate", group, room.person_radius)
             )
         groups = []
         if self.configuration == 1:
@@ -128,15 +125,15 @@ class ApproachScenario(Scenario):
                     members=[a.id, b.id],
                 )
             )
-        robot = RobotState(x=start[0], y=start[1], theta=heading, radius=config.robot.radius)
+        robot = RobotState(x=start[0], y=start[1], theta=heading, radius=room.robot.radius)
         self.start = start
         state = WorldState(
             t=0.0,
             robot=robot,
             people=people,
             groups=groups,
-            width=config.width,
-            depth=config.depth,
+            width=room.width,
+            depth=room.depth,
             target_id=people[0].id,
             task="approach",
             start=(start[0], start[1], heading),
@@ -145,18 +142,18 @@ class ApproachScenario(Scenario):
         points = [(p.x, p.y) for p in people] + [start]
         state.clutter = place_clutter(
             rng,
-            config.clutter,
-            config.width,
-            config.depth,
+            room.clutter,
+            room.width,
+            room.depth,
             lambda p: min(distance_to_segment(p, start, target), clearance(p, points)),
         )
         return state
 
     def _path(
-        self, rng: np.random.Generator, config: WorldConfig, margin: float
+        self, rng: np.random.Generator, room: Room, margin: float
     ) -> tuple[Point, Point, float]:
         """Start, target and the robot's start heading (towards the target, roughly)."""
-        w, d = config.width, config.depth
+        w, d = room.width, room.depth
         for _ in range(200):
             start = (uniform(rng, (margin, w - margin)), uniform(rng, (margin, d - margin)))
             bearing = rng.uniform(-math.pi, math.pi)

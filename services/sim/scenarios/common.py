@@ -5,14 +5,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from services.sim.state import Person, RobotState, Task, WorldState
-
-if TYPE_CHECKING:
-    from services.sim.world import WorldConfig
+from telesocial.robot import RobotLimits
 
 Point = tuple[float, float]
 
@@ -51,19 +49,36 @@ class BystanderConfig:
         _check_range("speed", self.speed, 0.05)
 
 
-class Scenario:
+@dataclass(frozen=True)
+class Room:
+    """What a scenario reads of the world besides its own config (WorldConfig.room())."""
+
+    width: float
+    depth: float
+    dt: float
+    person_radius: float
+    robot: RobotLimits
+    clutter: ClutterConfig
+
+
+#: A scenario's own config: GroupConfig, FollowConfig, ApproachConfig.
+C = TypeVar("C")
+
+
+class Scenario(Generic[C]):
     """A scripted episode: initial state, scripted events, and (optionally) an end.
 
-    `reset` builds a fresh state from the world's generator; `update` runs once
-    per world step, after the robot moved and before people walk, and may change
-    people's goals, add or remove people and rewrite `state.groups`.
+    `reset` builds a fresh state from the world's generator, the room and the
+    scenario's own config; `update` runs once per world step, after the robot
+    moved and before people walk, and may change people's goals, add or remove
+    people and rewrite `state.groups`.
     """
 
     task: Task = "group"
     #: False where people stand like statues (approach): the world skips walking.
     moves_people: bool = True
 
-    def reset(self, rng: np.random.Generator, config: WorldConfig) -> WorldState:
+    def reset(self, rng: np.random.Generator, room: Room, config: C) -> WorldState:
         raise NotImplementedError
 
     def update(self, state: WorldState, dt: float, rng: np.random.Generator) -> None:

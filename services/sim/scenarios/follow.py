@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +20,7 @@ from services.sim.scenarios.common import (
     Bystanders,
     Ids,
     Point,
+    Room,
     Scenario,
     _check_range,
     clearance,
@@ -30,10 +30,6 @@ from services.sim.scenarios.common import (
     uniform,
 )
 from services.sim.state import Formation, Group, Person, RobotState, WorldState
-
-if TYPE_CHECKING:
-    from services.sim.world import WorldConfig
-
 
 #: The pair's centre never comes closer to a wall than this: both people stay clear of it.
 _HARD_MARGIN = 1.2
@@ -82,12 +78,12 @@ class FollowConfig:
             raise ValueError(f"stop_probability must be in [0, 1], got {self.stop_probability}")
 
 
-class FollowScenario(Scenario):
+class FollowScenario(Scenario[FollowConfig]):
     task = "follow"
 
-    def reset(self, rng: np.random.Generator, config: WorldConfig) -> WorldState:
-        self.cfg = cfg = config.follow
-        self.width, self.depth, self.dt = config.width, config.depth, config.dt
+    def reset(self, rng: np.random.Generator, room: Room, config: FollowConfig) -> WorldState:
+        self.cfg = cfg = config
+        self.width, self.depth, self.dt = room.width, room.depth, room.dt
         self.ids = Ids()
         self.bystanders = Bystanders(cfg.bystanders)
         margin = min(cfg.waypoint_margin, self.width / 2 - 0.5, self.depth / 2 - 0.5)
@@ -107,12 +103,8 @@ class FollowScenario(Scenario):
         self.target_first = bool(rng.random() < 0.5)
         self.next_switch = uniform(rng, cfg.formation_interval)
         target, member = (
-            Person(
-                id=self.ids.new(), x=0, y=0, role="target", group=0, radius=config.person_radius
-            ),
-            Person(
-                id=self.ids.new(), x=0, y=0, role="member", group=0, radius=config.person_radius
-            ),
+            Person(id=self.ids.new(), x=0, y=0, role="target", group=0, radius=room.person_radius),
+            Person(id=self.ids.new(), x=0, y=0, role="member", group=0, radius=room.person_radius),
         )
         self.pair = (target, member)
         slots = self._slots()
@@ -130,7 +122,7 @@ class FollowScenario(Scenario):
             formation=self.formation,
             members=[target.id, member.id],
         )
-        robot = self._robot(rng, config)
+        robot = self._robot(rng, room)
         state = WorldState(
             t=0.0,
             robot=robot,
@@ -144,11 +136,11 @@ class FollowScenario(Scenario):
             variant=self.formation,
         )
         self._sync_group(state)
-        self.bystanders.spawn(rng, state, self.ids.new, config.person_radius)
+        self.bystanders.spawn(rng, state, self.ids.new, room.person_radius)
         path_start, path_end = self.centre, self.waypoint
         state.clutter = place_clutter(
             rng,
-            config.clutter,
+            room.clutter,
             self.width,
             self.depth,
             lambda p: min(
@@ -158,13 +150,13 @@ class FollowScenario(Scenario):
         )
         return state
 
-    def _robot(self, rng: np.random.Generator, config: WorldConfig) -> RobotState:
+    def _robot(self, rng: np.random.Generator, room: Room) -> RobotState:
         back = uniform(rng, self.cfg.robot_distance)
-        r = config.robot.radius + 0.2
+        r = room.robot.radius + 0.2
         x = self.centre[0] - back * math.cos(self.heading)
         y = self.centre[1] - back * math.sin(self.heading)
         x, y = min(max(x, r), self.width - r), min(max(y, r), self.depth - r)
-        return RobotState(x=x, y=y, theta=self.heading, radius=config.robot.radius)
+        return RobotState(x=x, y=y, theta=self.heading, radius=room.robot.radius)
 
     def _next_waypoint(self, rng: np.random.Generator) -> Point:
         m = self.margin

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +22,7 @@ from services.sim.scenarios.common import (
     Bystanders,
     Ids,
     Point,
+    Room,
     Scenario,
     _check_range,
     clearance,
@@ -35,9 +35,6 @@ from services.sim.scenarios.common import (
     uniform,
 )
 from services.sim.state import Formation, Group, Person, RobotState, WorldState, wrap_angle
-
-if TYPE_CHECKING:
-    from services.sim.world import WorldConfig
 
 EVENTS = ("join", "leave", "shift", "reform")
 
@@ -156,17 +153,17 @@ def assign_slots(
     return out
 
 
-class GroupScenario(Scenario):
+class GroupScenario(Scenario[GroupConfig]):
     task = "group"
 
-    def reset(self, rng: np.random.Generator, config: WorldConfig) -> WorldState:
-        self.cfg = config.group
-        self.person_radius = config.person_radius
+    def reset(self, rng: np.random.Generator, room: Room, config: GroupConfig) -> WorldState:
+        self.cfg = config
+        self.person_radius = room.person_radius
         self.ids = Ids()
         self.leaving: dict[int, Point] = {}
         self.bystanders = Bystanders(self.cfg.bystanders)
         self.events: list[tuple[float, str]] = []
-        width, depth = config.width, config.depth
+        width, depth = room.width, room.depth
         size = 1 + integer(rng, self.cfg.others)
         radius = group_radius(self.cfg, size)
         margin = min(self.cfg.wall_margin + radius, width / 2, depth / 2)
@@ -183,7 +180,7 @@ class GroupScenario(Scenario):
                 x=x,
                 y=y,
                 theta=wrap_angle(angle + math.pi),
-                radius=config.person_radius,
+                radius=room.person_radius,
                 role="target" if k == 0 else "member",
                 group=0,
                 goal=(x, y),
@@ -192,7 +189,7 @@ class GroupScenario(Scenario):
             )
             people.append(person)
             group.members.append(person.id)
-        robot = self._robot(rng, config, centre, radius, people)
+        robot = self._robot(rng, room, centre, radius, people)
         state = WorldState(
             t=0.0,
             robot=robot,
@@ -205,10 +202,10 @@ class GroupScenario(Scenario):
             start=(robot.x, robot.y, robot.theta),
             variant=formation,
         )
-        self.bystanders.spawn(rng, state, self.ids.new, config.person_radius)
+        self.bystanders.spawn(rng, state, self.ids.new, room.person_radius)
         state.clutter = place_clutter(
             rng,
-            config.clutter,
+            room.clutter,
             width,
             depth,
             lambda p: min(
@@ -221,32 +218,29 @@ class GroupScenario(Scenario):
     def _robot(
         self,
         rng: np.random.Generator,
-        config: WorldConfig,
+        room: Room,
         centre: Point,
         radius: float,
         people: list[Person],
     ) -> RobotState:
-        margin = config.robot.radius + 0.3
+        margin = room.robot.radius + 0.3
 
         def draw() -> Point:
             for _ in range(50):
                 bearing = rng.uniform(0, 2 * math.pi)
                 dist = max(uniform(rng, self.cfg.robot_distance), radius + 0.8)
                 p = (centre[0] + dist * math.cos(bearing), centre[1] + dist * math.sin(bearing))
-                if (
-                    margin <= p[0] <= config.width - margin
-                    and margin <= p[1] <= config.depth - margin
-                ):
+                if margin <= p[0] <= room.width - margin and margin <= p[1] <= room.depth - margin:
                     return p
             return (
-                min(max(p[0], margin), config.width - margin),
-                min(max(p[1], margin), config.depth - margin),
+                min(max(p[0], margin), room.width - margin),
+                min(max(p[1], margin), room.depth - margin),
             )
 
         x, y = sample_free(rng, draw, people_points(people), 0.9)
         towards = math.atan2(centre[1] - y, centre[0] - x)
         theta = wrap_angle(towards + rng.uniform(-0.8, 0.8))
-        return RobotState(x=x, y=y, theta=theta, radius=config.robot.radius)
+        return RobotState(x=x, y=y, theta=theta, radius=room.robot.radius)
 
     # --- events -------------------------------------------------------------
 

@@ -1,27 +1,9 @@
 """Ground-truth perception: tracks read straight off the simulated world.
 
 Used where perception is not under test (data collection, the expert's view,
-evaluation baselines); the Kalman tracker must produce the same kind of track.
-
-The Track convention (the contract every perception module meets):
-
-- frame: the robot frame at the message stamp (header frame "base_link"),
-  x forward, y left, metres;
-- `x`, `y`: the person's position in the robot frame;
-- `vx`, `vy`: the person's *ground* velocity (world-frame velocity) rotated
-  into the robot frame. It is not the velocity relative to the moving robot:
-  a person standing still has (0, 0) however the robot drives or turns;
-- `rho = hypot(x, y)`, `phi = atan2(y, x)` (0 straight ahead, positive left);
-- `rho_dot`: the radial component of (vx, vy), (x·vx + y·vy) / rho;
-- `phi_dot`: the tangential component divided by rho, (x·vy − y·vx) / rho²;
-  so these are the person's own motion in polar form, again not the rates of
-  change of rho and phi that the robot's motion adds. Both are 0 when rho is
-  below `MIN_RHO` (the direction is undefined there);
-- `confidence` in [0, 1] (1 for ground truth);
-- `age`: seconds since the track was first seen (a person who leaves the
-  range and comes back is a new track, age from 0, as a tracker would have it);
-- `is_target`: the track is the pilot's primary interaction target; the
-  Tracks message's `target_id` carries the same id.
+evaluation baselines). It reads the truth, so it lives on the simulator's side,
+never in the perception service; the Kalman tracker must produce the same kind
+of track (the Track contract, services/perception/tracks.py).
 """
 
 from __future__ import annotations
@@ -30,49 +12,14 @@ import logging
 import math
 from dataclasses import dataclass
 
+from evaluation.perception import PerceptionInputs
 from schemas.messages import Header, Track, Tracks
+from services.perception.tracks import make_track
 from services.sim.sensors import scene_of
 from services.sim.state import WorldState, rotate_to_robot, to_robot_frame
 from telesocial.config import ConfigError
 
 log = logging.getLogger(__name__)
-
-#: Below this range (m) the polar direction is undefined: rho_dot = phi_dot = 0.
-MIN_RHO = 1e-6
-
-
-def make_track(
-    id: int,
-    x: float,
-    y: float,
-    vx: float,
-    vy: float,
-    confidence: float,
-    age: float,
-    is_target: bool,
-) -> Track:
-    """A Track from its robot-frame Cartesian state, with the polar part computed."""
-    rho = math.hypot(x, y)
-    phi = math.atan2(y, x)
-    if rho < MIN_RHO:
-        rho_dot = phi_dot = 0.0
-    else:
-        rho_dot = (x * vx + y * vy) / rho
-        phi_dot = (x * vy - y * vx) / (rho * rho)
-    return Track(
-        id=id,
-        rho=rho,
-        phi=phi,
-        rho_dot=rho_dot,
-        phi_dot=phi_dot,
-        x=x,
-        y=y,
-        vx=vx,
-        vy=vy,
-        confidence=confidence,
-        age=age,
-        is_target=is_target,
-    )
 
 
 @dataclass(frozen=True)
@@ -147,3 +94,16 @@ class GroundTruthPerception:
         header = Header(stamp=stamp, seq=self._seq, frame="base_link")
         self._seq += 1
         return Tracks(header=header, tracks=tracks, target_id=target_id)
+
+
+class GroundTruthTracks:
+    """Lockstep perception that reads the truth: every person in laser range, truth ids."""
+
+    def __init__(self, config: GroundTruthConfig | None = None) -> None:
+        self._gt = GroundTruthPerception(config)
+
+    def reset(self) -> None:
+        self._gt.reset()
+
+    def perceive(self, inputs: PerceptionInputs) -> Tracks:
+        return self._gt.update(inputs.state, inputs.target_id, inputs.stamp)

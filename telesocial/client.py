@@ -1,0 +1,56 @@
+"""The command-line client's side of Zenoh: its flags, its node, one control query.
+
+Every `telesocial` subcommand that talks to a running stack (`top`, `echo`,
+`estop`, `record`, `policy`) takes the same flags and opens the same kind of
+node; the service packages' CLIs import them from here, never from
+`telesocial.cli`, so the command table can import them lazily and nothing
+imports its caller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+
+from telesocial.node import Node
+from telesocial.zenoh_config import add_zenoh_args, zenoh_args
+
+
+def add_client_args(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh flags (router, robot prefix) and how long to wait for the router."""
+    add_zenoh_args(parser)
+    parser.add_argument(
+        "--open-timeout", type=float, default=10.0, help="seconds to wait for the router"
+    )
+
+
+def client_node(ns: argparse.Namespace, tool: str) -> Node:
+    """A CLI tool's node: no liveliness token, so it never shows up as a service."""
+    try:
+        args = zenoh_args(ns)
+    except ValueError as exc:
+        raise SystemExit(f"telesocial {tool}: {exc}") from None
+    return Node(f"{tool}-{os.getpid()}", args, announce=False, open_timeout=ns.open_timeout)
+
+
+def control_query(
+    ns: argparse.Namespace, tool: str, queryable: str, request: dict[str, object], nobody: str
+) -> int:
+    """Send one control request, print every reply as JSON; 1 if nobody answered (`nobody`
+    says who was expected) or a reply is an error, else 0."""
+    if getattr(ns, "log_level", None) is None:
+        logging.getLogger().setLevel(logging.WARNING)
+    with client_node(ns, tool) as node:
+        replies = node.query(queryable, request, timeout=ns.timeout)
+    if not replies:
+        print(f"telesocial {tool}: {nobody} answered on {queryable}", file=sys.stderr)
+        return 1
+    code = 0
+    for reply in replies:
+        print(json.dumps(reply.data, indent=2))
+        if not reply.ok or "error" in reply.data:
+            code = 1
+    return code
