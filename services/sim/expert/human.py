@@ -13,6 +13,7 @@ from collections import deque
 import numpy as np
 
 from services.sim.expert.config import PilotConfig
+from telesocial.robot import ramp, slew
 
 #: Normal draws taken from the generator at a time.
 NORMAL_BLOCK = 256
@@ -79,14 +80,11 @@ class JoystickHand:
         cfg = self.cfg
         v = min(max(v, cfg.v_min), cfg.v_max)
         omega = min(max(omega, -cfg.omega_max), cfg.omega_max)
-        dw = cfg.angular_accel * cfg.dt
         last_v, last_w = self._last
-        # Speeding up is gentle, slowing down may be twice as hard (the base's envelope).
-        up, down = cfg.accel * cfg.dt, cfg.decel * cfg.dt
-        if v * last_v < 0.0 or abs(v) < abs(last_v):
-            v = min(max(v, last_v - down), last_v + down)
-        else:
-            v = min(max(v, last_v - up), last_v + up)
-        omega = min(max(omega, last_w - dw), last_w + dw)
+        # The base's own rule (telesocial/robot.py): gentle speeding up, harder braking,
+        # and through zero a stop first, so that every label is a command the base can
+        # follow exactly.
+        v = ramp(last_v, v, cfg.accel, cfg.decel, cfg.dt)
+        omega = slew(last_w, omega, cfg.angular_accel, cfg.dt)
         self._last = (v, omega)
         return v, omega
