@@ -59,7 +59,8 @@ def parse_seeds(text: str) -> list[int]:
 
 def _one_seed(args: tuple[Sequence[Task], int, int, PilotConfig]) -> dict[str, Any]:
     tasks, episodes, seed, config = args
-    return evaluate(tasks, episodes, seed, config, progress=False)
+    # Which process made it: the sweep's parallelism is a fact the report shows.
+    return {**evaluate(tasks, episodes, seed, config, progress=False), "worker_pid": os.getpid()}
 
 
 def pool(tasks: Sequence[Task], reports: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -57,6 +57,13 @@ COMMAND = Qos(priority="real_time", express=True, block_when_congested=True)
 CONTROL = Qos(priority="interactive_high", express=True)
 SENSOR = Qos(priority="data")
 STATUS = Qos(priority="background")
+#: The QoS classes by the name DESIGN.md's topic table gives them.
+QOS_CLASSES: dict[str, Qos] = {
+    "command": COMMAND,
+    "control": CONTROL,
+    "sensor": SENSOR,
+    "status": STATUS,
+}
 
 
 @dataclass(frozen=True)
@@ -85,7 +92,7 @@ TOPICS: dict[str, Topic] = {
             "pilot/target",
             TargetSelection,
             CONTROL,
-            "on change + each tick",
+            "on change, refreshed each tick",
             "primary target choice, refreshed with where the person is now",
             kind="state",
         ),

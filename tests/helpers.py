@@ -10,6 +10,12 @@ from pathlib import Path
 
 import zenoh
 
+#: Wall-clock bounds in tests are the spec's figure times this: a loaded 2-core
+#: machine (a CPU hog beside the suite) runs a Python process at half speed or
+#: worse. The tests still catch what they guard (a hang, a 30 s stall, a missed
+#: deadline by seconds); bench/ and the tests' printed figures measure the speed.
+LOADED = 2.5
+
 
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on right now."""

@@ -17,7 +17,7 @@ from schemas import MESSAGE_TYPES, Header, Twist, encode
 from telesocial.monitor import TopModel, render_top
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
-from tests.helpers import free_port
+from tests.helpers import LOADED, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = Path(__file__).parent / "fixtures" / "relay_service.py"
@@ -266,7 +266,7 @@ services:
                 time.sleep(0.2)
         started = time.monotonic()
         alive: set[str] = set()
-        while time.monotonic() - started < 5.0 and not {"relay-a", "relay-b"} <= alive:
+        while time.monotonic() - started < 5.0 * LOADED and not {"relay-a", "relay-b"} <= alive:
             result = telesocial(
                 "top", "--once", "0.5", "--json", "--connect", endpoint, "--robot", "testbot"
             )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -58,15 +59,19 @@ def test_cli_runs_seeds_in_parallel_and_writes_every_report(
 ) -> None:
     out = tmp_path / "sweep.json"
     code = main(
-        ["--task", "approach", "--seeds", "2,0", "--episodes", "1", "--jobs", "2"]
+        ["--task", "follow", "--seeds", "2,0", "--episodes", "2", "--jobs", "2"]
         + ["--json", str(out)]
     )
     body = json.loads(out.read_text())
     assert [r["seed"] for r in body["reports"]] == [2, 0]  # in the order given
-    passing = body["pooled"]["approach"]["seeds_passing"]
+    # Two worker processes, neither of them this one: the seeds ran side by side
+    # (each takes about a second; a worker starts in milliseconds).
+    pids = {r["worker_pid"] for r in body["reports"]}
+    assert len(pids) == 2 and os.getpid() not in pids
+    passing = body["pooled"]["follow"]["seeds_passing"]
     assert code == (0 if passing == 2 else 1)
     printed = capsys.readouterr()
-    assert "approach:" in printed.out and ("PASS" in printed.out or "FAIL" in printed.out)
+    assert "follow:" in printed.out and ("PASS" in printed.out or "FAIL" in printed.out)
     assert printed.err.count("[seed ") == 2
 
 

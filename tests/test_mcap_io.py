@@ -10,6 +10,7 @@ import threading
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -29,7 +30,7 @@ from schemas.mcap_io import (
     rejections_line,
     summarize,
 )
-from schemas.messages import Header, Message, Odometry, Tracks, TrialEvent, Twist
+from schemas.messages import Header, Message, Odometry, TrialEvent, Twist
 from schemas.topics import TOPICS
 from tests.strategies import message_strategy, random_message
 
@@ -658,21 +659,34 @@ def test_reader_reads_a_file_several_times(tmp_path: Path) -> None:
         assert [c.topic for c in reader.channels] == ["robot/base/odom"]
 
 
-def test_tracks_of_a_lockstep_run_read_back_for_training(tmp_path: Path) -> None:
-    """The shape training will use: the demonstration labels next to the observations."""
-    rng = random.Random(3)
+def test_a_lockstep_run_reads_back_as_its_own_bytes_and_as_training_data(
+    tmp_path: Path,
+) -> None:
+    """A real lockstep run's file: our reader gives what the official reader sees, and
+    the dataset pairs each frame with the label of the same tick."""
+    from evaluation.lockstep import LockstepRunner
+    from services.policy.dataset import load_dataset
+
     path = tmp_path / "demo.mcap"
-    with McapWriter(path, metadata={"source": "lockstep"}) as writer:
-        for step in range(20):
-            stamp = step * 0.1
-            tracks = random_message(Tracks, rng)
-            tracks.header = Header(stamp=stamp, seq=step)
-            writer.write("perception/tracks", tracks)
-            writer.write("pilot/cmd_vel", twist(stamp + 0.01, v=step / 20))
+    with McapWriter(path, metadata={"task": "follow"}) as writer:
+        LockstepRunner("follow", seed=1, writer=writer).run(30)
+    raw: dict[str, list[dict]] = {}
+    with path.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            raw.setdefault(channel.topic.split("/", 1)[1], []).append(json.loads(message.data))
     topics = read_by_topic(path, ["perception/tracks", "pilot/cmd_vel"])
-    assert len(topics["perception/tracks"]) == len(topics["pilot/cmd_vel"]) == 20
-    pairs = zip(topics["perception/tracks"], topics["pilot/cmd_vel"], strict=True)
-    assert all(obs.log_time < label.log_time for obs, label in pairs)
+    for name in ("perception/tracks", "pilot/cmd_vel"):
+        assert len(topics[name]) == len(raw[name]) == 30, name
+        assert [json.loads(encode(m.message)) for m in topics[name]] == raw[name], name
+    stamps = [m.message.header.stamp for m in topics["perception/tracks"]]
+    assert stamps == [m.message.header.stamp for m in topics["pilot/cmd_vel"]]
+    assert stamps == pytest.approx([0.1 * k for k in range(30)])
+    assert any(m.message.tracks for m in topics["perception/tracks"])  # people were seen
+    (episode,) = load_dataset([path]).episodes
+    assert len(episode) == 30
+    labels = [(m.message.v, m.message.omega) for m in topics["pilot/cmd_vel"]]
+    assert (episode.actions == np.asarray(labels, dtype=np.float32)).all()
+    assert [t.header.stamp for t in episode.tracks] == stamps
 
 
 def test_an_empty_recording_reads_as_empty(tmp_path: Path) -> None:

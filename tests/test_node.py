@@ -9,6 +9,7 @@ import pytest
 import zenoh
 
 from schemas import Header, SchemaError, Twist
+from telesocial.loop import RateLoop
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
 from tests.helpers import free_port, wait_for
@@ -161,12 +162,54 @@ def test_late_watcher_sees_services_already_alive(zargs: ZenohArgs) -> None:
         assert wait_for(lambda: seen.get("svc") is True)
 
 
-def test_every_runs_at_a_fixed_rate_on_its_own_thread(zargs: ZenohArgs) -> None:
+class _FakeTime:
+    """A clock that moves only when work is done or the loop waits: a loop on it runs
+    the same on a loaded machine as on an idle one."""
+
+    def __init__(self, ticks: int) -> None:
+        self.now = 0.0
+        self.left = ticks
+
+    def clock(self) -> float:
+        return self.now
+
+    # The loop's stop event: set once `ticks` ticks ran; waiting moves time on.
+    def is_set(self) -> bool:
+        return self.left <= 0
+
+    def wait(self, timeout: float) -> bool:
+        self.now += timeout
+        return self.is_set()
+
+
+def test_a_loop_ticks_on_its_grid_and_counts_overruns_and_skipped_ticks() -> None:
+    fake = _FakeTime(ticks=8)
+    starts: list[float] = []
+
+    def work() -> None:
+        starts.append(round(fake.now, 9))
+        fake.left -= 1
+        # The fourth tick takes 2.5 periods: it ends past two deadlines.
+        fake.now += 0.25 if len(starts) == 4 else 0.01
+
+    loop = RateLoop("grid", 0.1, work, fake, clock=fake.clock)  # type: ignore[arg-type]
+    loop._run()  # on this thread: the fake time drives it
+    # On the grid start + k·period; after the overrun it skips to the next future point
+    # (0.6: 0.4 and 0.5 had passed) instead of bursting late ticks.
+    assert starts == [0.0, 0.1, 0.2, 0.3, 0.6, 0.7, 0.8, 0.9]
+    assert (loop.ticks, loop.overruns, loop.skipped, loop.errors) == (8, 1, 2, 0)
+    assert loop.max_duration == pytest.approx(0.25)
+
+
+def test_every_runs_on_its_own_thread_and_stops_with_the_node(zargs: ZenohArgs) -> None:
     ticks: list[float] = []
     with make_node("looper", zargs) as node:
+        started = time.monotonic()
         loop = node.every(0.02, lambda: ticks.append(time.monotonic()), name="tick")
         assert wait_for(lambda: len(ticks) >= 10)
         assert node.stats()["loops"]["tick"]["ticks"] >= 10
+        # Never faster than its grid, however the machine is loaded.
+        assert len(ticks) <= (time.monotonic() - started) / 0.02 + 2
     count = len(ticks)
     time.sleep(0.1)
     assert len(ticks) == count  # closed: the loop stopped

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from schemas.codec import encode
 from schemas.mcap_io import McapWriter, read_by_topic
 from schemas.messages import Header, Tracks, TrialEvent, Twist
 from services.perception.tracks import make_track
-from services.policy.dataset import load_dataset, split_episodes
+from services.policy.dataset import Episode, load_dataset, split_episodes
 from telesocial.config import ConfigError
 from tests.helpers import collect_short_episodes
 
@@ -125,13 +126,24 @@ def test_the_split_is_by_whole_episode_seeded_and_leak_free(follow_mcap: Path) -
     assert split == split_episodes(list(reversed(keys)), seed=5)  # order does not matter
     assert split.test != split_episodes(keys, seed=6).test
     assert split_episodes(keys, seed=5).as_dict() == split.as_dict()
-    # On real data: no step of a test episode is in training, by time or by content.
+    # On real data: the selections are the split's episodes, every step is in exactly
+    # one of them, and no test step's content (frame and label) is in training.
     real = split_episodes(dataset.keys, seed=0)
     train = dataset.select(real.train + real.val)
     test = dataset.select(real.test)
     assert len(test) == 1 and len(train) == 4
-    train_stamps = {float(t) for e in train for t in e.stamps}
-    assert not train_stamps & {float(t) for e in test for t in e.stamps}
+    assert [e.key for e in test] == list(real.test)
+    assert sorted(e.key for e in train) == sorted([*real.train, *real.val])
+    assert sum(len(e) for e in (*train, *test)) == sum(len(e) for e in dataset.episodes)
+
+    def steps(episodes: list[Episode]) -> set[bytes]:
+        return {
+            encode(t) + a.tobytes()
+            for e in episodes
+            for t, a in zip(e.tracks, e.actions, strict=True)
+        }
+
+    assert steps(train) and steps(test) and not steps(train) & steps(test)
     with pytest.raises(ValueError, match="at least 2"):
         split_episodes(["only#0"])
     with pytest.raises(ConfigError, match="test_fraction"):

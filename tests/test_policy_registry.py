@@ -100,7 +100,13 @@ def test_create_gives_a_policy_that_acts(name: str, dataset: Dataset) -> None:
         v, omega = policy.act(message)
         assert isinstance(v, float) and isinstance(omega, float)
         assert LIMITS.v_min <= v <= LIMITS.v_max and abs(omega) <= LIMITS.omega_max
-    assert policy.act(Tracks(header=Header(stamp=1.0))) is not None  # nobody in view
+    # Nobody in view: still a pair of finite floats inside the envelope.
+    v, omega = policy.act(Tracks(header=Header(stamp=1.0)))
+    assert isinstance(v, float) and isinstance(omega, float)
+    assert math.isfinite(v) and math.isfinite(omega)
+    assert LIMITS.v_min <= v <= LIMITS.v_max and abs(omega) <= LIMITS.omega_max
+    if name == "hardcoded":
+        assert (v, omega) == (0.0, 0.0)  # no one to approach: it stands still
 
 
 @pytest.mark.parametrize("name", LEARNED)

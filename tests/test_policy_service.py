@@ -22,6 +22,7 @@ from bench.policy_swap import (
 from schemas.messages import Header, Tracks, Twist
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
+from tests.helpers import LOADED
 
 SWAPS = 20
 
@@ -43,9 +44,11 @@ def test_swaps_at_10_hz_miss_no_tick_and_leave_no_gap(router: str, model_dir: Pa
     assert summary["missed_ticks"] == 0
     # Gaps the input itself had (the publisher's timer slips on a loaded machine) are not
     # the service's; a gap the service added over 0.5 period would be.
-    assert summary["service_gaps_over_1.5_periods"] == 0, summary
-    # Kept-warm swaps wait at most for the next tick (100 ms) plus transport.
-    assert summary["latency_kept_warm"]["max_ms"] < 400
+    added = result.policy_gaps()
+    assert not (added > 0.5 * LOADED * 0.1).any(), (summary, added.max())
+    # Kept-warm swaps wait at most for the next tick (100 ms) plus transport
+    # (bench/policy_swap.py measures them).
+    assert summary["latency_kept_warm"]["max_ms"] < (100 + 50) * LOADED
 
 
 def test_bad_requests_get_clear_errors_and_change_nothing(

@@ -241,6 +241,18 @@ def test_estop_latches_through_1000_commands_until_an_explicit_reset() -> None:
     assert rig.lim.counters["estops"] == 1 and rig.lim.counters["resets"] == 1
 
 
+def test_an_episode_reset_keeps_the_estop_latched() -> None:
+    # The lockstep runner calls reset() at every episode; only reset_estop releases.
+    rig = Rig()
+    rig.run(40, policy=twist(0.6, 1.0))
+    rig.lim.engage_estop("test", "pytest")
+    rig.lim.reset()
+    assert rig.lim.estop_latched and rig.lim.estop_reason == "test"
+    out = rig.run(20, policy=twist(0.6, 1.0))
+    assert all(t.v == 0.0 and t.omega == 0.0 and t.limits == ["estop"] for t in out)
+    assert rig.lim.status().estop_latched and rig.lim.state == "estop"
+
+
 def test_estop_message_engages_and_topic_reset_only_when_configured() -> None:
     rig = Rig(reset_via_topic=True)
     rig.lim.on_estop(EStop(header=Header(), engage=True, reason="button", origin="monitor"))

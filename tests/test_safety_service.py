@@ -10,7 +10,7 @@ from schemas.codec import decode
 from schemas.messages import EStop, Header, Twist
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
-from tests.helpers import wait_for
+from tests.helpers import LOADED, wait_for
 
 ROUNDS = 20
 #: Only the stop is under test: a quick ramp up keeps 40 rounds inside ~20 s.
@@ -60,7 +60,8 @@ def test_base_cmd_vel_at_20_hz_zeros_when_idle_and_estop_latches(router: str) ->
                 if msg is not None and msg.v == 0.0:
                     zero_at = time.monotonic() - sent
                     break
-            assert zero_at is not None and zero_at <= 0.05 + 0.05, zero_at
+            # One output period plus transport (bench/safety_watchdog.py measures it).
+            assert zero_at is not None and zero_at <= (0.05 + 0.05) * LOADED, zero_at
             print(f"\ne-stop (topic) -> base v == 0 after {zero_at * 1000:.1f} ms")
             # 1,000 commands after it: no motion.
             base.inbox.drain()

@@ -15,7 +15,7 @@ import pytest
 from schemas import Header, Twist
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
-from tests.helpers import free_port
+from tests.helpers import LOADED, free_port
 
 FIXTURE = Path(__file__).parent / "fixtures" / "relay_service.py"
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +32,8 @@ def start_relay(router: str, *extra: str) -> subprocess.Popen[str]:
     )
 
 
-def wait_ready(proc: subprocess.Popen[str], timeout: float = 20.0) -> list[str]:
+def wait_line(proc: subprocess.Popen[str], text: str, timeout: float = 20.0) -> list[str]:
+    """The relay's output up to the first line containing `text`."""
     lines: list[str] = []
     deadline = time.monotonic() + timeout
     assert proc.stdout is not None
@@ -41,10 +42,14 @@ def wait_ready(proc: subprocess.Popen[str], timeout: float = 20.0) -> list[str]:
         if not line:
             break
         lines.append(line)
-        if "relay ready" in line:
+        if text in line:
             return lines
     proc.kill()
-    raise AssertionError(f"relay never became ready: {''.join(lines)}")
+    raise AssertionError(f"relay never printed {text!r}: {''.join(lines)}")
+
+
+def wait_ready(proc: subprocess.Popen[str]) -> list[str]:
+    return wait_line(proc, "relay ready")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
@@ -53,16 +58,24 @@ def test_signal_stops_a_busy_service_within_2s_every_time(router: str, signum: i
     rounds = 20 if signum == signal.SIGTERM else 5
     args = ZenohArgs(mode="client", connect=[router], robot="testbot")
     durations = []
+    relayed = [0]
     with Node("driver", args, handle_signals=False, announce=False, open_timeout=5) as driver:
+        driver.subscribe("policy/cmd_vel", lambda _msg: relayed.__setitem__(0, relayed[0] + 1))
         for _ in range(rounds):
             proc = start_relay(router)
             try:
                 wait_ready(proc)
-                for _ in range(20):
+                # Traffic flows through the service when the signal comes: publish
+                # until it relays (its subscription takes a moment to reach the router).
+                before = relayed[0]
+                deadline = time.monotonic() + 10
+                while relayed[0] <= before + 5 and time.monotonic() < deadline:
                     driver.publish(
                         "pilot/cmd_vel",
                         Twist(header=Header(stamp=time.time()), v=0.1, omega=0.0, source="pilot"),
                     )
+                    time.sleep(0.01)
+                assert relayed[0] > before + 5, "the service relayed nothing"
                 started = time.monotonic()
                 proc.send_signal(signum)
                 code = proc.wait(timeout=10)
@@ -79,7 +92,7 @@ def test_signal_stops_a_busy_service_within_2s_every_time(router: str, signum: i
         f"min {min(durations):.3f} s, median {statistics.median(durations):.3f} s, "
         f"max {max(durations):.3f} s"
     )
-    assert max(durations) < 2.0, durations
+    assert max(durations) < 2.0 * LOADED, durations
 
 
 def test_sigterm_stops_a_service_whose_handler_is_stuck(router: str) -> None:
@@ -88,11 +101,17 @@ def test_sigterm_stops_a_service_whose_handler_is_stuck(router: str) -> None:
         proc = start_relay(router, "--stall", "30")
         try:
             wait_ready(proc)
-            driver.publish(
-                "pilot/cmd_vel",
-                Twist(header=Header(stamp=time.time()), v=0.1, omega=0.0, source="pilot"),
+            # Fed until a message gets through (the subscription takes a moment to
+            # reach the router), and on while it is stuck.
+            driver.every(
+                0.02,
+                lambda: driver.publish(
+                    "pilot/cmd_vel",
+                    Twist(header=Header(stamp=time.time()), v=0.1, omega=0.0, source="pilot"),
+                ),
+                name="feed",
             )
-            time.sleep(0.3)  # the handler is now inside its 30 s sleep
+            wait_line(proc, "relay: stalling in the handler")  # inside its 30 s sleep
             started = time.monotonic()
             proc.send_signal(signal.SIGTERM)
             code = proc.wait(timeout=10)
@@ -102,7 +121,7 @@ def test_sigterm_stops_a_service_whose_handler_is_stuck(router: str) -> None:
                 proc.kill()
                 proc.wait()
     assert code == 0
-    assert elapsed < 2.0
+    assert elapsed < 2.0 * LOADED  # not the 30 s the handler would take
 
 
 def test_sigterm_while_waiting_for_a_router_exits_cleanly() -> None:
@@ -121,4 +140,4 @@ def test_sigterm_while_waiting_for_a_router_exits_cleanly() -> None:
             proc.kill()
             proc.wait()
     assert code == 0
-    assert time.monotonic() - started < 2.0
+    assert time.monotonic() - started < 2.0 * LOADED

@@ -28,6 +28,7 @@ from services.sim.expert.navigator import Navigator, View
 from services.sim.state import Group, Person, RobotState, WorldState, wrap_angle
 from services.sim.world import RobotLimits, advance_robot
 from telesocial.config import ConfigError, from_dict, with_overrides
+from tests.helpers import LOADED
 
 BOUNDS = (0.5, 0.5, 9.5, 9.5)
 RULES = RingRules(
@@ -340,8 +341,9 @@ def test_act_is_cheap_with_ten_people() -> None:
     started = time.perf_counter()
     drive(pilot, state, 30.0)
     per_step = (time.perf_counter() - started) / 300
-    # About 0.1-0.2 ms on a laptop core; the bound only catches a regression.
-    assert per_step < 2e-3
+    # About 0.1-0.2 ms on a laptop core; the bound only catches a regression
+    # (expert_quality's act_us_mean measures it).
+    assert per_step < 2e-3 * LOADED
 
 
 # --- closed loop with the real world ------------------------------------------
@@ -362,6 +364,9 @@ def test_closed_loop_follow() -> None:
     assert summary["furniture_contacts"] == 0
     assert 1.0 <= summary["mean_distance"] <= 1.9
     assert summary["in_range_fraction"] >= 0.93
+    # The acceptance itself: never more than 2 s out of sensor range in an episode.
+    assert summary["episodes_out_over_2s"] == 0, summary["longest_out_of_range_s"]
+    assert summary["longest_out_of_range_s"] <= 2.0
 
 
 def test_closed_loop_approach_goes_waits_and_comes_back() -> None:

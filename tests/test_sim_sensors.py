@@ -23,6 +23,7 @@ from services.sim.sensors import (
 )
 from services.sim.state import Person, RobotState, WorldState, to_robot_frame
 from telesocial.config import ConfigError, from_dict, with_overrides
+from tests.helpers import LOADED
 
 #: A robot away from the walls, turned so that robot and world frames differ.
 ROBOT = (5.0, 5.0, 0.6)
@@ -342,7 +343,8 @@ def test_bad_config_raises_config_error() -> None:
 
 
 def test_both_detectors_are_fast() -> None:
-    """The budget is 0.25 ms for both detectors; assert 4x that, to stay robust on CI."""
+    """The budget is 0.25 ms for both detectors; assert 4x that, times what a loaded
+    machine needs (bench/lockstep_speed.py measures the sensors' share of a tick)."""
     suite = SensorSuite(seed=0)
     state = busy_world()
     for _ in range(200):
@@ -352,4 +354,4 @@ def test_both_detectors_are_fast() -> None:
     for _ in range(n):
         suite.detect(state)
     per_call = (time.perf_counter() - start) / n
-    assert per_call < 1e-3
+    assert per_call < 1e-3 * LOADED

@@ -6,7 +6,6 @@ import copy
 import dataclasses
 import itertools
 import math
-import time
 
 import numpy as np
 import pytest
@@ -278,30 +277,6 @@ def test_people_do_not_overlap_much(task: str) -> None:
             for a, b in itertools.combinations(state.people, 2):
                 closest = min(closest, math.hypot(a.x - b.x, a.y - b.y))
         assert closest > 0.3, f"seed {seed}: two people {closest:.2f} m apart"
-
-
-def test_step_cost(capsys: pytest.CaptureFixture[str]) -> None:
-    """Prints µs per world step (see with -s); no assertion, machines differ."""
-    config = with_overrides(
-        WorldConfig(),
-        {
-            "group": {"others": [4, 4], "bystanders": {"count": [3, 3]}},
-            "follow": {"bystanders": {"count": [3, 3]}},
-            "clutter": {"count": [6, 6]},
-        },
-    )
-    lines = []
-    for task in ("group", "follow", "approach"):
-        world = World(task, config, seed=3)
-        steps, people = 0, 0
-        start = time.perf_counter()
-        while not world.done and steps < 600:
-            people += len(world.step(0.3, 0.2).people)
-            steps += 1
-        elapsed = time.perf_counter() - start
-        lines.append(f"{task}: {elapsed / steps * 1e6:.0f} us/step, {people / steps:.1f} people")
-    with capsys.disabled():
-        print("\nworld step cost: " + "; ".join(lines))
 
 
 def test_state_is_updated_in_place() -> None:

@@ -51,17 +51,21 @@ DESIGN_QUERYABLES = {"policy/control", "recorder/control", "safety/control", "si
 #: DESIGN.md: "commands (`*/cmd_vel`, `safety/estop`) at priority REAL_TIME with express".
 COMMAND_PATTERNS = ("robot/*/cmd_vel", "robot/safety/estop")
 
-DESIGN_MD = next(
-    (
-        p
-        for p in (
-            Path(__file__).resolve().parents[1] / "DESIGN.md",
-            Path(__file__).resolve().parents[2] / "shared" / "DESIGN.md",
-        )
-        if p.is_file()
-    ),
-    None,
+#: The repository's own copy: the design a user of the repo reads, checked on every clone.
+DESIGN_MD = Path(__file__).resolve().parents[1] / "DESIGN.md"
+ROW = re.compile(
+    r"^\| `(?P<key>[^`]+)` \| (?P<type>\w+) \| (?P<kind>\w+) \| (?P<qos>\w+) \| (?P<rate>[^|]+) \|",
+    flags=re.MULTILINE,
 )
+
+
+def design_rows(text: str) -> dict[str, dict[str, str]]:
+    """DESIGN.md's topic table: key -> its type, kind, qos and rate cells."""
+    section = text.split("## Topics", 1)[1].split("\n## ", 1)[0]
+    return {
+        m["key"]: {"type": m["type"], "kind": m["kind"], "qos": m["qos"], "rate": m["rate"].strip()}
+        for m in ROW.finditer(section)
+    }
 
 
 def _keyexpr_ok(key: str) -> bool:
@@ -77,20 +81,34 @@ def test_table_has_exactly_the_design_topics_with_their_types() -> None:
     assert {name: topic.type for name, topic in t.TOPICS.items()} == DESIGN_TOPICS
 
 
-@pytest.mark.skipif(DESIGN_MD is None, reason="DESIGN.md is not beside the repository")
-def test_design_md_topics_table_matches_this_test() -> None:
-    """Keeps DESIGN_TOPICS above honest if DESIGN.md's table changes."""
-    assert DESIGN_MD is not None
+def test_design_md_topics_table_matches_the_code() -> None:
+    """Every row of DESIGN.md's table (type, kind, QoS class, rate) is the code's, and
+    DESIGN_TOPICS above is the table's."""
     text = DESIGN_MD.read_text()
-    section = text.split("## Topics", 1)[1].split("\n## ", 1)[0]
-    rows = re.findall(r"^\| `([^`]+)` \| (\w+) \| (\w+) \|", section, flags=re.MULTILINE)
-    assert {key: f"telesocial.{kind}" for key, kind, _ in rows} == {
+    rows = design_rows(text)
+    assert {key: f"telesocial.{row['type']}" for key, row in rows.items()} == {
         key: kind.schema_name for key, kind in DESIGN_TOPICS.items()
     }
-    assert {key for key, _, kind in rows if kind == "state"} == DESIGN_STATE
+    assert {key for key, row in rows.items() if row["kind"] == "state"} == DESIGN_STATE
+    classes = {id(qos): name for name, qos in t.QOS_CLASSES.items()}
+    for key, row in rows.items():
+        topic = t.TOPICS[key]
+        assert row["kind"] == topic.kind, key
+        assert row["qos"] == classes[id(topic.qos)], key
+        assert row["rate"] == topic.rate, key
+    section = text.split("## Topics", 1)[1].split("\n## ", 1)[0]
     queryables = re.search(r"Queryables[^:]*:(.*?)\.\s", section, flags=re.DOTALL)
     assert queryables is not None
     assert set(re.findall(r"`([^`]+)`", queryables.group(1))) == DESIGN_QUERYABLES
+
+
+def test_the_design_check_sees_a_changed_cell() -> None:
+    text = DESIGN_MD.read_text()
+    row = "| `base/cmd_vel` | Twist | stream | command | 20 Hz, never silent |"
+    assert row in text
+    changed = design_rows(text.replace(row, row.replace("command", "sensor")))
+    assert changed["base/cmd_vel"]["qos"] == "sensor"
+    assert design_rows(text)["base/cmd_vel"]["qos"] == "command"
 
 
 def test_state_topics_are_the_designs() -> None:

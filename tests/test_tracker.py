@@ -332,7 +332,11 @@ def test_naive_baseline_has_the_same_interface_and_contract() -> None:
     out = run(naive, 20, lambda t: [(2.0 + 0.5 * t, 0.5)], selection=_select_at(2.0, 0.5))
     last = out[-1]
     assert len(last.tracks) == 1 and last.tracks[0].is_target and last.target_id is not None
-    assert last.tracks[0].vx == pytest.approx(0.5, abs=1.0)
+    # Its velocity is a raw finite difference: noisy frame to frame, right on average.
+    vx = [o.tracks[0].vx for o in out[-10:]]
+    vy = [o.tracks[0].vy for o in out[-10:]]
+    assert sum(vx) / 10 == pytest.approx(0.5, abs=0.15)
+    assert sum(vy) / 10 == pytest.approx(0.0, abs=0.15)
     assert decode(encode(last), Tracks) == last
     naive.reset()
     assert naive.output().tracks == []
