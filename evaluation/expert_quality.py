@@ -479,10 +479,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     passed = all(report[t]["summary"]["pass"] for t in tasks)
     print(summary)
     print(f"\n{'PASS' if passed else 'FAIL'} ({report['wall_seconds']} s)")
+    from telesocial.provenance import command_line, made, markdown_block
+
+    record = made(command_line(argv, "python -m evaluation.expert_quality"))
     if args.json:
-        args.json.write_text(json.dumps(report, indent=2, default=str))
+        args.json.write_text(json.dumps({**record, **report}, indent=2, default=str))
     if args.md:
-        args.md.write_text(f"# Expert pilot quality\n\n{summary}\n")
+        args.md.write_text(f"# Expert pilot quality\n\n{markdown_block(record)}\n{summary}\n")
     return 0 if passed else 1
 
 

@@ -158,7 +158,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     verdict = "PASS" if passed else "FAIL"
     print(f"\n{verdict}: {len(seeds)} seeds x {args.episodes} episodes ({wall} s)")
     if args.json:
-        body = {"seeds": seeds, "episodes": args.episodes, "pooled": pooled, "reports": reports}
+        from telesocial.provenance import command_line, made
+
+        record = made(command_line(argv, "python -m evaluation.expert_sweep"))
+        body = {**record, "seeds": seeds, "episodes": args.episodes, "pooled": pooled}
+        body["reports"] = reports
         args.json.write_text(json.dumps(body, indent=2, default=str))
     return 0 if passed else 1
 

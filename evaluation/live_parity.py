@@ -281,11 +281,14 @@ def summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def markdown(results: list[dict[str, Any]], command: str) -> str:
+def markdown(results: list[dict[str, Any]], record: dict[str, str]) -> str:
+    from telesocial.provenance import markdown_block
+
     lines = [
         "# Live parity: the live stack against the lockstep runner",
         "",
-        f"Made by `{command}` (evaluation/live_parity.py), on this repository's 2-core machine.",
+        markdown_block(record),
+        "Made by evaluation/live_parity.py, on this repository's 2-core machine.",
         "Live: `telesocial up`'s services and router, DBSoC of the task, the Kalman tracker;",
         "lockstep: the same libraries in one process, same task, seed and sim time.",
         "",
@@ -393,12 +396,15 @@ def main(argv: list[str] | None = None) -> int:
         [f"--tasks {','.join(tasks)}", f"--seeds {ns.seeds}", f"--seconds {ns.seconds:g}"]
         + ([f"--speed {ns.speed:g}"] if ns.speed != 1.0 else [])
     )
+    from telesocial.provenance import made
+
     verdict = summary(results)
+    record = made(command)
     ns.out.mkdir(parents=True, exist_ok=True)
     (ns.out / "parity.json").write_text(
-        json.dumps({"command": command, "summary": verdict, "results": results}, indent=2) + "\n"
+        json.dumps({**record, "summary": verdict, "results": results}, indent=2) + "\n"
     )
-    (ns.out / "README.md").write_text(markdown(results, command))
+    (ns.out / "README.md").write_text(markdown(results, record))
     ok = all(
         v["within_tolerance"]
         and not v["stamps_beyond_one_tick"]

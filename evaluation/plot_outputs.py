@@ -25,15 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from evaluation.table1 import LABELS, LEARNED, artifact_dir
+from evaluation.table1 import LABELS, LARGE_OMEGA, LEARNED, artifact_dir
 from schemas.errors import SchemaError
 
 if TYPE_CHECKING:  # mcap loads with the data, not with the CLI
     from schemas.mcap_io import OnError
 
-#: |ω| above this counts as a large turn rate (the paper: GBR "does not use large
-#: angular velocities").
-LARGE_OMEGA = 0.5
+# |ω| above LARGE_OMEGA counts as a large turn rate (the paper: GBR "does not use
+# large angular velocities"); Table I reports the same shares over every seed.
 #: Within this of (0, 0) (both |v| and |ω|) an output counts as "around the origin".
 NEAR_ORIGIN = 0.05
 
@@ -174,9 +173,11 @@ def plot_outputs_main(ns: argparse.Namespace) -> int:
         f"--artifacts {ns.artifacts} --out {out}"
         + (f" --policies {ns.policies}" if policies != list(LEARNED) else "")
     )
+    from telesocial.provenance import made
+
     stats = {
+        **made(command),
         "task": ns.task,
-        "command": command,
         "test_steps": steps,
         "large_omega": LARGE_OMEGA,
         "near_origin": NEAR_ORIGIN,

@@ -553,12 +553,27 @@ def acceptance(
     work: Path,
     jobs: int = 1,
     conditions: Sequence[str] = ("default", "fp2x"),
+    command: str = "python -m evaluation.tracking_eval",
 ) -> dict[str, Any]:
-    """Collect `episodes` episodes per task and condition with the tracker; score both."""
+    """Collect `episodes` episodes per task and condition with the tracker; score both.
+    `command` is the command line the results files record."""
     from concurrent.futures import ProcessPoolExecutor
 
-    results: dict[str, Any] = {"episodes": episodes, "seed": seed, "gate_m": GATE, "runs": {}}
-    markdown = [f"# Tracking acceptance: {episodes} episodes per task, seed {seed}", ""]
+    from telesocial.provenance import made, markdown_block
+
+    record = made(command)
+    results: dict[str, Any] = {
+        **record,
+        "episodes": episodes,
+        "seed": seed,
+        "gate_m": GATE,
+        "runs": {},
+    }
+    markdown = [
+        f"# Tracking acceptance: {episodes} episodes per task, seed {seed}",
+        "",
+        markdown_block(record),
+    ]
     work.mkdir(parents=True, exist_ok=True)
     known = _conditions()
     unknown = [c for c in conditions if c not in known]
@@ -602,7 +617,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = parser.parse_args(argv)
     tasks = [t for t in ns.tasks.split(",") if t]
     conditions = [c for c in ns.conditions.split(",") if c]
-    results = acceptance(ns.episodes, ns.seed, ns.out, tasks, ns.work, ns.jobs, conditions)
+    from telesocial.provenance import command_line
+
+    command = command_line(argv, "python -m evaluation.tracking_eval")
+    results = acceptance(
+        ns.episodes, ns.seed, ns.out, tasks, ns.work, ns.jobs, conditions, command=command
+    )
     ok = all(all(run["checks"].values()) for run in results["runs"].values())
     name = "acceptance" if conditions == ["default", "fp2x"] else "_".join(conditions)
     print(f"acceptance: {'PASS' if ok else 'FAIL'}; results in {ns.out}/{name}.md")

@@ -1,11 +1,22 @@
 """Where an output came from: the command line that made it and the source revision.
 
 Datasets (`telesocial collect`) and artifacts (`telesocial train`) record both, so a
-shipped model names the exact commands and code that produced it.
+shipped model names the exact commands and code that produced it. Every results
+file records them too, with the date (`made`, `markdown_block`): a Markdown file
+opens with a block a person reads and tests/test_results_provenance.py checks,
+
+    > command: `python -m evaluation.live_parity --tasks group --seeds 0`
+    > revision: 5367717e2f1a
+    > date: 2026-12-17
+
+and a JSON file has top-level "command", "revision" and "date". A file kept from
+an older revision says so in a `> stale:` line (what changed since, and why it
+was not made again).
 """
 
 from __future__ import annotations
 
+import datetime as dt
 import shlex
 import subprocess
 import sys
@@ -34,3 +45,21 @@ def source_revision(repo: Path = _REPO) -> str:
     except (OSError, subprocess.SubprocessError):
         return ""
     return done.stdout.strip() if done.returncode == 0 else ""
+
+
+def made(command: str) -> dict[str, str]:
+    """What a results file records of its making: command, source revision, date (UTC)."""
+    return {
+        "command": command,
+        "revision": source_revision() or "unknown",
+        "date": dt.datetime.now(dt.UTC).date().isoformat(),
+    }
+
+
+def markdown_block(record: dict[str, str]) -> str:
+    """The provenance block that opens a Markdown results file (after its title)."""
+    return (
+        f"> command: `{record['command']}`\n"
+        f"> revision: {record['revision']}\n"
+        f"> date: {record['date']}\n"
+    )

@@ -327,16 +327,20 @@ def test_table1_and_plot_outputs_from_trained_artifacts(
     )
     assert table1_main(ns) == 0
     report = json.loads((out / "table1.json").read_text())
-    group = report["results"]["group"]["policies"]
+    assert report["command"].startswith("telesocial table1") and report["revision"]
+    group = report["results"]["group"]["seeds"]["0"]["policies"]
     assert set(group) == {*LEARNED, "hardcoded"}
     for name in LEARNED:  # reused, not retrained
         assert (
             group[name]["content_hash"]
             == read_artifact(artifacts / f"{name}-group")[0]["content_hash"]
         )
-    assert report["claims"]["group"]["test_ranking"][0] in LEARNED
+    assert report["claims"]["group"]["mean_test_ranking"][0] in LEARNED
+    shares = report["results"]["group"]["seeds"]["0"]["large_omega_share"]
+    assert set(shares) == {"demonstrated", *LEARNED} and all(0 <= x <= 1 for x in shares.values())
     text = (out / "table1.md").read_text()
     assert "DBSoC" in text and "0.0031" in text  # ours next to the paper's
+    assert "> command: `telesocial table1" in text and "> revision: " in text
 
     parser = argparse.ArgumentParser()
     add_plot_outputs_args(parser)
@@ -349,7 +353,44 @@ def test_table1_and_plot_outputs_from_trained_artifacts(
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     stats = json.loads(png.with_suffix(".json").read_text())
     assert set(stats["predicted"]) == set(LEARNED)
-    assert stats["test_steps"] == report["results"]["group"]["split"]["steps"]["test"]
+    assert stats["test_steps"] == report["results"]["group"]["seeds"]["0"]["split"]["steps"]["test"]
+    # Fig. 5's number and Table I's are the same figure, computed twice.
+    assert stats["predicted"]["dbsoc"]["large_omega_fraction"] == pytest.approx(shares["dbsoc"])
+
+
+def test_table1_over_seeds_reports_the_spread_and_every_seed(
+    group_mcap: Path, tmp_path: Path
+) -> None:
+    from evaluation.table1 import add_table1_args, table1_main
+
+    parser = argparse.ArgumentParser()
+    add_table1_args(parser)
+    out, art = tmp_path / "t1", tmp_path / "art"
+    args = ["--group", str(group_mcap), "--artifacts", str(art), "--out", str(out)]
+    args += ["--seeds", "0-1", "--policies", "gbr,lstm", "--epochs", "1", "--quiet"]
+    assert table1_main(parser.parse_args(args)) == 0
+    assert (art / "s0" / "gbr-group" / "manifest.json").is_file()
+    assert (art / "s1" / "lstm-group" / "manifest.json").is_file()
+    report = json.loads((out / "table1.json").read_text())
+    runs = report["results"]["group"]["seeds"]
+    assert set(runs) == {"0", "1"}
+    assert runs["0"]["split"]["seed"] == 0 and runs["1"]["split"]["seed"] == 1
+    tests = [runs[s]["policies"]["lstm"]["metrics"]["test"]["mse"] for s in ("0", "1")]
+    stats = report["results"]["group"]["summary"]["mse"]["lstm"]["test"]
+    assert stats["n"] == 2 and stats["min"] == min(tests) and stats["max"] == max(tests)
+    assert stats["mean"] == pytest.approx(sum(tests) / 2)
+    claims = report["claims"]["group"]
+    assert claims["n_seeds"] == 2 and set(claims["seeds"]) == {"0", "1"}
+    text = (out / "table1.md").read_text()
+    assert "Seeds 0, 1." in text and " ± " in text and "| group | 1 |" in text
+    # A second run reuses nothing without --reuse, but with it reads both seeds back.
+    again = parser.parse_args([*args[:-1], "--reuse", "--quiet"])
+    assert table1_main(again) == 0
+    rerun = json.loads((out / "table1.json").read_text())["results"]["group"]["seeds"]
+    assert (
+        rerun["1"]["policies"]["lstm"]["content_hash"]
+        == runs["1"]["policies"]["lstm"]["content_hash"]
+    )
 
 
 def test_hardcoded_keeps_the_closest_person_at_social_distance() -> None:
