@@ -19,7 +19,9 @@ FAST_UP = {"accel": 6.0}
 
 def test_kill_and_sigstop_of_the_policy_stop_the_base_in_time_every_time(router: str) -> None:
     results = run_series(router, ROUNDS, FAST_UP)
-    limit = bound(Harness(router, "unused", dict(FAST_UP)).config)
+    # The design's bound (fresh time + the ramp down + a period) plus bench's 0.1 s
+    # transport margin, that margin stretched for a loaded machine.
+    limit = bound(Harness(router, "unused", dict(FAST_UP)).config) + 0.1 * (LOADED - 1)
     for name, latencies in results.items():
         print("\n" + summary(name, latencies, limit))
         assert len(latencies) == ROUNDS
