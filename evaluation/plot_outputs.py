@@ -148,9 +148,11 @@ def add_plot_outputs_args(parser: argparse.ArgumentParser) -> None:
 def plot_outputs_main(ns: argparse.Namespace) -> int:
     from schemas.mcap_io import rejections_line
     from services.policy.artifact import ArtifactError
+    from telesocial.provenance import made
 
     policies = [p.strip() for p in ns.policies.split(",") if p.strip()]
     out = ns.out or Path("results/fig5") / f"{ns.task}.png"
+    revision = made("")  # before anything is written
     try:
         demonstrated, predicted, info = collect_outputs(
             ns.task,
@@ -173,10 +175,9 @@ def plot_outputs_main(ns: argparse.Namespace) -> int:
         f"--artifacts {ns.artifacts} --out {out}"
         + (f" --policies {ns.policies}" if policies != list(LEARNED) else "")
     )
-    from telesocial.provenance import made
-
     stats = {
-        **made(command),
+        **revision,
+        "command": command,
         "task": ns.task,
         "test_steps": steps,
         "large_omega": LARGE_OMEGA,

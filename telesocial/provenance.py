@@ -33,18 +33,31 @@ def command_line(argv: Sequence[str] | None = None, program: str = "telesocial")
 
 
 def source_revision(repo: Path = _REPO) -> str:
-    """`git describe --always --dirty` of the source tree, or "" outside a git checkout."""
-    try:
-        done = subprocess.run(
-            ["git", "-C", str(repo), "describe", "--always", "--dirty", "--abbrev=12"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
+    """The source tree's commit (12 hex digits), "-dirty" if a tracked file outside
+    results/ differs from it, or "" outside a git checkout.
+
+    results/ is left out of the check: a command that writes a results file (or the
+    second of two that do) ran the same code, and its record must say so.
+    """
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(
+                ["git", "-C", str(repo), *args],
+                capture_output=True,
+                text=True,
+                timeout=5,
+                check=False,
+            )
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("describe", "--always", "--abbrev=12")
+    if not commit:
         return ""
-    return done.stdout.strip() if done.returncode == 0 else ""
+    changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results")
+    return f"{commit}-dirty" if changed else commit
 
 
 def made(command: str) -> dict[str, str]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import subprocess
 from pathlib import Path
 
 from services.policy.dataset import file_metadata
@@ -71,3 +72,21 @@ def test_every_shipped_artifact_names_the_commands_that_made_it() -> None:
             assert len(recorded["sha256"]) == 64, path
             assert recorded["source_revision"] and "dirty" not in recorded["source_revision"]
         assert len(manifest["dataset"]["hash"]) == 64
+
+
+def test_a_changed_results_file_does_not_make_the_tree_dirty(tmp_path: Path) -> None:
+    def git(*args: str) -> None:
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "table.md").write_text("old\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "one")
+    clean = source_revision(tmp_path)
+    assert len(clean) == 12 and "dirty" not in clean
+    (tmp_path / "results" / "table.md").write_text("new\n")  # what a results command does
+    assert source_revision(tmp_path) == clean
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert source_revision(tmp_path) == f"{clean}-dirty"
