@@ -125,6 +125,19 @@ class RunSummary:
 ProgressFn = Callable[[RunSummary], None]
 
 
+@dataclass(frozen=True)
+class Sensed:
+    """What one tick sensed, before anything drives: the policy's input and the label."""
+
+    obs: Observation
+    pilot: Twist  # the expert's command on this state (the demonstration label)
+    tracks: Tracks
+
+    @property
+    def stamp(self) -> float:
+        return self.obs.truth.header.stamp
+
+
 class LockstepRunner:
     """Runs one task for a number of steps, writing every message to `writer`."""
 
@@ -138,10 +151,19 @@ class LockstepRunner:
         policy: Policy | None = None,
         safety: Safety | None = None,
         writer: McapWriter | None = None,
+        first_episode: int = 0,
+        driver: str = "",
+        pilot_labels: bool = True,
     ) -> None:
+        """`driver` names who drives in the episode events when no `policy` is given
+        (a closed-loop trial acts through `sense`/`actuate`); `pilot_labels=False`
+        leaves `pilot/cmd_vel` out of the recording (the caller writes the labels it
+        keeps, e.g. only a pilot's takeovers)."""
         self.task = task
         self.seed = seed
-        self.sim = SimStepper(task, config, seed=seed)
+        self.sim = SimStepper(task, config, seed=seed, first_episode=first_episode)
+        self.driver = driver
+        self.pilot_labels = pilot_labels
         self.perception = perception or GroundTruthTracks()
         self.policy = policy
         # The live stack's limiter, so lockstep and live give the same base commands.
@@ -150,6 +172,10 @@ class LockstepRunner:
         self.summary = RunSummary(task=task, seed=seed)
         self._episode_steps = 0
         self._episode_collisions = 0
+
+    def emit(self, topic: str, message: Message) -> None:
+        """Count `message` and write it, if there is a writer (also for a caller's own)."""
+        self._emit(topic, message)
 
     def _emit(self, topic: str, message: Message) -> None:
         self.summary.messages[topic] += 1
@@ -160,6 +186,13 @@ class LockstepRunner:
         self._emit(
             "trial/event", TrialEvent(header=Header(stamp=self.sim.now), kind=kind, data=data)
         )
+
+    def start_episode(self) -> None:
+        """Reset perception, safety and the policy for the sim's current episode, logged."""
+        self._start_episode()
+
+    def end_episode(self, truncated: bool) -> None:
+        self._end_episode(truncated)
 
     def _start_episode(self) -> None:
         self.perception.reset()
@@ -174,7 +207,7 @@ class LockstepRunner:
             task=self.task,
             seed=self.seed,
             episode=self.sim.episode,
-            driver=self.policy.name if self.policy else "pilot",
+            driver=self.policy.name if self.policy else (self.driver or "pilot"),
         )
 
     def _end_episode(self, truncated: bool) -> None:
@@ -186,8 +219,8 @@ class LockstepRunner:
             truncated=truncated,
         )
 
-    def step(self) -> Observation:
-        """One tick of the whole stack (see the module docstring)."""
+    def sense(self) -> Sensed:
+        """Steps 1-3 of a tick: the clock, sensing, the pilot and perception, all emitted."""
         obs = self.sim.observe()
         stamp = obs.truth.header.stamp
         clock = Clock(header=Header(stamp=stamp, frame="sim"), period=self.sim.world.config.dt)
@@ -200,7 +233,8 @@ class LockstepRunner:
         ):
             self._emit(topic, message)
         pilot_cmd, selection = self.sim.pilot_act()
-        self._emit("pilot/cmd_vel", pilot_cmd)
+        if self.pilot_labels:
+            self._emit("pilot/cmd_vel", pilot_cmd)
         self._emit("pilot/target", selection)
         action = self.sim.last_action
         tracks = self.perception.perceive(
@@ -215,20 +249,28 @@ class LockstepRunner:
             )
         )
         self._emit("perception/tracks", tracks)
-        command = pilot_cmd
-        if self.policy is not None:
-            v, omega = self.policy.act(tracks)
-            command = Twist(
-                header=Header(stamp=stamp),
-                v=v,
-                omega=omega,
-                source="policy",
-                policy=self.policy.name,
-                artifact=getattr(self.policy, "artifact", ""),
-            )
-            self._emit("policy/cmd_vel", command)
-        base = self.safety.limit(command, tracks, obs.laser, stamp)
+        return Sensed(obs=obs, pilot=pilot_cmd, tracks=tracks)
+
+    def policy_command(
+        self, sensed: Sensed, v: float, omega: float, name: str, artifact: str
+    ) -> Twist:
+        """A policy's (v, ω) for this tick as the `policy/cmd_vel` message, emitted."""
+        command = Twist(
+            header=Header(stamp=sensed.stamp),
+            v=v,
+            omega=omega,
+            source="policy",
+            policy=name,
+            artifact=artifact,
+        )
+        self._emit("policy/cmd_vel", command)
+        return command
+
+    def actuate(self, sensed: Sensed, command: Twist) -> Twist:
+        """Steps 5-6: safety limits `command`, the base executes it, the world advances."""
+        base = self.safety.limit(command, sensed.tracks, sensed.obs.laser, sensed.stamp)
         self._emit("base/cmd_vel", base)
+        action = self.sim.last_action
         if action is not None and action.wizard_action:
             self.summary.wizard_steps += 1
         self.sim.advance(base.v, base.omega)
@@ -237,7 +279,18 @@ class LockstepRunner:
             self._episode_collisions += 1
         self._episode_steps += 1
         self.summary.steps += 1
-        return obs
+        return base
+
+    def step(self) -> Observation:
+        """One tick of the whole stack (see the module docstring)."""
+        sensed = self.sense()
+        command = sensed.pilot
+        if self.policy is not None:
+            v, omega = self.policy.act(sensed.tracks)
+            artifact = getattr(self.policy, "artifact", "")
+            command = self.policy_command(sensed, v, omega, self.policy.name, artifact)
+        self.actuate(sensed, command)
+        return sensed.obs
 
     def run(
         self,

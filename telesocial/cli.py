@@ -197,6 +197,20 @@ DEFERRED: tuple[Deferred, ...] = (
         "policy_main",
     ),
     Deferred(
+        "trial",
+        "closed-loop trial: drivers on the same episodes, social metrics with CIs",
+        "evaluation.trial",
+        "add_trial_args",
+        "trial_main",
+    ),
+    Deferred(
+        "dagger",
+        "the correction loop: deploy, let the expert correct, aggregate, retrain",
+        "evaluation.dagger",
+        "add_dagger_args",
+        "dagger_main",
+    ),
+    Deferred(
         "render",
         "draw a recording top-down to MP4 or GIF",
         "evaluation.render",

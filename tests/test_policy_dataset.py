@@ -70,18 +70,22 @@ def test_pairing_by_nearest_log_time_within_the_gap(tmp_path: Path) -> None:
     path = tmp_path / "live.mcap"
     _synthetic(path, pilot_offset=0.03, pilot_gap=(2.1, 2.45))
     dataset = load_dataset([path])
-    first, second = dataset.episodes
+    first, second, third = dataset.episodes
     assert (first.key, first.episode, second.key) == ("live.mcap#4", 4, "live.mcap#5")
     # Episode 4 is [0, 1.0): ten ticks; 1.0-1.4 belong to no episode.
     np.testing.assert_allclose(first.stamps, np.arange(10) / 10)
     # No command from 2.13 to 2.43 s: tick 2.1 still has 2.03 within 0.1 s, ticks
-    # 2.2-2.4 have none (the nearest, 2.03 or 2.53, is 0.13 s or more away).
-    kept = [round(t, 1) for t in second.stamps]
+    # 2.2-2.4 have none (the nearest, 2.03 or 2.53, is 0.13 s or more away). The
+    # labelled runs either side of the gap are sequences of their own (no jump).
+    assert (third.key, third.episode) == ("live.mcap#5/s1", 5)
+    kept = [round(t, 1) for t in (*second.stamps, *third.stamps)]
     assert kept == [1.5, 1.6, 1.7, 1.8, 1.9, 2.0, 2.1, 2.5, 2.6, 2.7, 2.8, 2.9]
+    assert len(second) == 7 and len(third) == 5
     # Labels are the nearest command (its v is the time of the tick it followed).
     expected = [1.5, 1.6, 1.7, 1.8, 1.9, 2.0, 2.0, 2.5, 2.6, 2.7, 2.8, 2.9]
-    np.testing.assert_allclose(second.actions[:, 0], expected, atol=1e-6)
-    np.testing.assert_allclose(second.actions[:, 1], [-v for v in expected], atol=1e-6)
+    actions = np.concatenate([second.actions, third.actions])
+    np.testing.assert_allclose(actions[:, 0], expected, atol=1e-6)
+    np.testing.assert_allclose(actions[:, 1], [-v for v in expected], atol=1e-6)
     assert dataset.files[0].dropped == 30 - 10 - 12
     # A tighter window drops everything: no tick has a command within 0.01 s.
     with pytest.raises(ValueError, match="no tracks message has a pilot command"):

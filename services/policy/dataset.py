@@ -11,8 +11,11 @@ the same time), while header stamps come from whichever host produced them.
 Episodes come from `trial/event` messages (`episode_start` / `episode_end`,
 `data.episode`): a sample belongs to the episode whose [start, end) holds its
 time; between episodes nothing is kept. A file without episode events is one
-episode. Episodes are kept whole and split by episode (`split_episodes`), so a
-test episode never lends a single step to training.
+episode. Where the pilot did not label some ticks of an episode (it drove only
+now and then: a takeover, a correction round), the labelled runs are sequences
+of their own, keyed `<file>#<episode>/s<k>` after the first. Episodes are kept
+whole and split by episode (`split_episodes`), so a test episode never lends a
+single step to training.
 
 Only `perception/tracks`, `pilot/cmd_vel` and `trial/event` are read, so a
 dataset collected with ground-truth tracks, with the Kalman tracker, or
@@ -24,6 +27,7 @@ per topic (`DatasetFile.rejected`) unless `errors="raise"` (`--strict`).
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
@@ -78,6 +82,9 @@ class DatasetFile:
     #: The command line that recorded the file and the source revision it ran ("" if unknown).
     command: str = ""
     source_revision: str = ""
+    #: The run seed of the file's episodes (from its metadata; "" if unknown): a
+    #: closed-loop trial refuses to judge a policy on the episodes it learned from.
+    seed: str = ""
     #: Undecodable records skipped, per topic.
     rejected: dict[str, int] = field(default_factory=dict)
 
@@ -92,6 +99,7 @@ class DatasetFile:
             "perception": self.perception,
             "command": self.command,
             "source_revision": self.source_revision,
+            "seed": self.seed,
             "rejected": dict(self.rejected),
         }
 
@@ -177,6 +185,22 @@ def _pair(track_times: np.ndarray, pilot_times: np.ndarray, max_gap: float) -> n
     return np.where(gap <= max_gap + 1e-9, best, -1)
 
 
+def _segments(rows: list[int]) -> list[list[int]]:
+    """`rows` (ascending track indices) cut where a track between them has no label.
+
+    A pilot who takes over now and then (a correction round, a live trial) labels
+    runs of ticks; each run is a sequence of its own, never joined to the next
+    across the ticks the pilot did not drive (a recurrent policy would learn a jump).
+    """
+    out: list[list[int]] = [[rows[0]]]
+    for previous, row in itertools.pairwise(rows):
+        if row == previous + 1:
+            out[-1].append(row)
+        else:
+            out.append([row])
+    return out
+
+
 def file_metadata(path: str | Path) -> dict[str, str]:
     """The file's first "telesocial" metadata record (task, seed, perception, ...), or {}."""
     from mcap.exceptions import McapError
@@ -231,17 +255,18 @@ def load_file(
             continue
         used[number] = used.get(number, 0) + 1
         key = f"{path.name}#{number}" + (f".{used[number]}" if used[number] > 1 else "")
-        index = np.array(rows, dtype=np.int64)
-        episodes.append(
-            Episode(
-                key=key,
-                source=path.name,
-                episode=number,
-                stamps=track_times[index],
-                tracks=tuple(tracks[i][1] for i in rows),  # type: ignore[misc]
-                actions=pilot_actions[match[index]],
+        for j, segment in enumerate(_segments(rows)):
+            index = np.array(segment, dtype=np.int64)
+            episodes.append(
+                Episode(
+                    key=key if j == 0 else f"{key}/s{j}",
+                    source=path.name,
+                    episode=number,
+                    stamps=track_times[index],
+                    tracks=tuple(tracks[i][1] for i in segment),  # type: ignore[misc]
+                    actions=pilot_actions[match[index]],
+                )
             )
-        )
         kept += len(rows)
     info = DatasetFile(
         name=path.name,
@@ -254,6 +279,7 @@ def load_file(
         perception=meta.get("perception", ""),
         command=meta.get("command", ""),
         source_revision=meta.get("source_revision", ""),
+        seed=meta.get("seed", ""),
         rejected=dict(sorted(by_topic.rejected_by_topic.items())),
     )
     return episodes, info

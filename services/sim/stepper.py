@@ -70,11 +70,17 @@ class Observation:
 class SimStepper:
     """World, sensors and pilot for one task; episodes numbered from 0."""
 
-    def __init__(self, task: Task, config: SimConfig | None = None, seed: int = 0) -> None:
+    def __init__(
+        self, task: Task, config: SimConfig | None = None, seed: int = 0, first_episode: int = 0
+    ) -> None:
+        """`first_episode`: start at that episode of `seed`, as if the earlier ones had run
+        (an episode depends only on (seed, episode), so trials can run any one alone)."""
+        if first_episode < 0:
+            raise ValueError(f"first_episode must be >= 0, got {first_episode}")
         self.task = task
         self.config = config or SimConfig()
         self.seed = seed
-        self.episode = -1
+        self.episode = first_episode - 1
         self.clock_offset = 0.0
         self.world = World(task, self.config.world, seed=stream_seed(seed, 0, "world"))
         self.sensors = SensorSuite(self.config.sensors, seed=stream_seed(seed, 0, "sensors"))
@@ -82,6 +88,7 @@ class SimStepper:
             task, pilot_for_base(self.config), seed=stream_seed(seed, 0, "pilot")
         )
         self.last_action: PilotAction | None = None
+        self._started = False  # the first episode starts the clock at 0
         self._target_sent: int | None = None
         self._chosen_at: float | None = None  # stamp of the pilot's standing choice
         self.new_episode()
@@ -93,8 +100,9 @@ class SimStepper:
 
     def new_episode(self) -> None:
         """Start the next episode; the clock keeps running."""
-        if self.episode >= 0:
+        if self._started:
             self.clock_offset = self.now + self.world.config.dt
+        self._started = True
         self.episode += 1
         state = self.world.reset(
             seed=stream_seed(self.seed, self.episode, "world"), episode=self.episode
