@@ -21,10 +21,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from schemas.messages import SimTruth
+from services.sim.truth_view import CAMERA_RANGE, FOV_DEG, in_camera
 
-#: The camera cone of services/sim/sensors.py's RgbdConfig defaults.
-FOV_DEG = 58.0
-CAMERA_RANGE = (0.5, 4.5)
+__all__ = ["CAMERA_RANGE", "FOV_DEG", "behaviour", "in_camera"]
 
 
 def _stats(values: Sequence[float]) -> dict[str, float | None]:
@@ -34,14 +33,6 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
     mid = len(ordered) // 2
     median = ordered[mid] if len(ordered) % 2 else (ordered[mid - 1] + ordered[mid]) / 2
     return {"mean": sum(values) / len(values), "median": median}
-
-
-def in_camera(truth: SimTruth, x: float, y: float, fov_deg: float = FOV_DEG) -> bool:
-    """Whether world point (x, y) is inside the robot's camera cone."""
-    dx, dy = x - truth.robot.x, y - truth.robot.y
-    d = math.hypot(dx, dy)
-    bearing = math.remainder(math.atan2(dy, dx) - truth.robot.theta, 2 * math.pi)
-    return CAMERA_RANGE[0] <= d <= CAMERA_RANGE[1] and abs(bearing) <= math.radians(fov_deg) / 2
 
 
 def behaviour(truths: Sequence[SimTruth]) -> dict[str, Any]:

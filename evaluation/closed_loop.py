@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.behaviour import in_camera
 from evaluation.lockstep import LockstepRunner, Sensed, make_perception
-from evaluation.social_metrics import Tick, episode_metrics, gap
+from evaluation.social_metrics import Tick, episode_metrics
 from schemas.mcap_io import McapWriter
 from schemas.messages import SimTruth, Twist
+from services.sim.expert.takeover import Takeover, TakeoverJudge
 from services.sim.state import Task
 
 EXPERT = "expert"
@@ -62,94 +62,7 @@ class Mixing:
             raise ValueError(f"beta must be in [0, 1] and segment_s positive: {self}")
 
 
-@dataclass(frozen=True)
-class Takeover:
-    """When the expert takes over from the policy, and when it hands back.
-
-    Takes over when, for `trigger_s`, any holds: the robot is more than `too_far_m`
-    from the expert's goal pose (group, approach) or from the pair (follow); the
-    target is outside the camera cone (lost); the robot faces more than
-    `facing_deg` away from the target; or a body gap under `too_close_m` (at
-    once, no delay). Hands back after at least `min_takeover_s`, once the robot
-    is within `recovered_m` of the goal with the target in view and faced."""
-
-    too_far_m: float = 1.5
-    facing_deg: float = 60.0
-    too_close_m: float = 0.15
-    trigger_s: float = 1.0
-    recovered_m: float = 0.5
-    recovered_facing_deg: float = 25.0
-    min_takeover_s: float = 2.0
-
-
 Correction = Mixing | Takeover
-
-
-def _target(truth: SimTruth) -> Any:
-    return next((p for p in truth.people if p.id == truth.target_id), None)
-
-
-def _reference_distance(task: str, truth: SimTruth) -> float:
-    """How far the robot is from where the expert would have it (m; nan if unknown)."""
-    if task == "follow":
-        target = _target(truth)
-        if target is None:
-            return math.nan
-        pair = [p for p in truth.people if target.group is not None and p.group == target.group]
-        pair = pair or [target]
-        cx = sum(p.x for p in pair) / len(pair)
-        cy = sum(p.y for p in pair) / len(pair)
-        # The expert walks 1.3 m behind the pair: beyond the band is "too far".
-        return max(0.0, math.hypot(cx - truth.robot.x, cy - truth.robot.y) - 1.3)
-    if truth.goal is None:
-        return math.nan
-    return math.hypot(truth.goal.x - truth.robot.x, truth.goal.y - truth.robot.y)
-
-
-def _facing_error_deg(truth: SimTruth) -> float:
-    target = _target(truth)
-    if target is None:
-        return 0.0
-    bearing = math.atan2(target.y - truth.robot.y, target.x - truth.robot.x)
-    return abs(math.degrees(math.remainder(bearing - truth.robot.theta, 2 * math.pi)))
-
-
-class TakeoverJudge:
-    """The pilot watching the policy: `Takeover`'s rule, tick by tick."""
-
-    def __init__(self, task: str, rule: Takeover, dt: float) -> None:
-        self.task, self.rule, self.dt = task, rule, dt
-        self.expert = False
-        self._bad = 0.0
-        self._since = 0.0
-        self.takeovers = 0
-
-    def update(self, truth: SimTruth) -> bool:
-        """Whether the expert drives this tick."""
-        r = self.rule
-        distance = _reference_distance(self.task, truth)
-        target = _target(truth)
-        seen = target is not None and in_camera(truth, target.x, target.y)
-        facing = _facing_error_deg(truth)
-        close = min((gap(truth, p) for p in truth.people), default=math.inf) < r.too_close_m
-        if not self.expert:
-            bad = (distance > r.too_far_m) or (target is not None and not seen)
-            bad = bad or facing > r.facing_deg
-            self._bad = self._bad + self.dt if bad else 0.0
-            if close or self._bad >= r.trigger_s:
-                self.expert, self._since, self._bad = True, 0.0, 0.0
-                self.takeovers += 1
-        else:
-            self._since += self.dt
-            recovered = (
-                not close
-                and (math.isnan(distance) or distance <= r.recovered_m)
-                and (target is None or seen)
-                and facing <= r.recovered_facing_deg
-            )
-            if self._since >= r.min_takeover_s and recovered:
-                self.expert = False
-        return self.expert
 
 
 class MixingJudge:

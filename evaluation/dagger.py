@@ -18,7 +18,8 @@ Round 0 is the behaviour-cloned artifact as given. Round r ≥ 1:
      takeover ticks carry labels, as when the paper's pilot corrected the robot;
 2. **aggregate**: the demonstrations (`--data`) and every round's rollouts so far;
 3. **retrain** with `telesocial train`'s own code (`train_policy`, the same
-   TrainConfig; from scratch, no warm start) into `round<r>/artifact`;
+   TrainConfig) into `round<r>/artifact`: from scratch, or with `--warm-start`
+   on from the previous round's weights (GBR always fits anew);
 4. **evaluate** it with `telesocial trial` on held-out episodes (`--eval-seed`,
    the same episodes every round; refused if it is a training or rollout seed).
 
@@ -96,6 +97,8 @@ def dagger(
     model_dir: str = "models",
     train_seed: int = 0,
     max_minutes: float = 0.0,
+    warm_start: bool = False,
+    epochs: int = 30,
     batch: int = 16,
     workers: int = 1,
     max_steps: int | None = None,
@@ -104,6 +107,7 @@ def dagger(
 ) -> dict[str, Any]:
     from services.policy.artifact import read_manifest
     from services.policy.catalog import LoadError, parse_spec, resolve_artifact
+    from services.policy.registry import load_artifact
     from services.policy.train import train_policy
     from services.policy.train_config import TrainConfig
 
@@ -200,10 +204,13 @@ def dagger(
             task,
             files,
             artifact,
-            settings=TrainConfig(seed=train_seed, max_minutes=max_minutes),
+            settings=TrainConfig(
+                seed=train_seed, epochs=epochs, max_minutes=max_minutes, warm_start=warm_start
+            ),
             config=manifest.get("config"),
             log=log,
             command=command,
+            init=load_artifact(current) if warm_start else None,  # type: ignore[arg-type]
         )
         current = artifact
         history.append(
@@ -226,6 +233,8 @@ def dagger(
         "eval_episodes": eval_episodes,
         "rollout_seeds": rollout_seeds,
         "beta0": beta0 if mode == "dagger" else None,
+        "warm_start": warm_start,
+        "max_minutes": max_minutes,
         "data": [str(p) for p in data],
         "wall_seconds": round(time.perf_counter() - started, 1),
     }
@@ -321,6 +330,10 @@ def add_dagger_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model-dir", default="models")
     parser.add_argument("--train-seed", type=int, default=0)
     parser.add_argument("--max-minutes", type=float, default=0.0, help="training cap per round")
+    parser.add_argument("--epochs", type=int, default=30, help="epoch cap per round (30)")
+    parser.add_argument(
+        "--warm-start", action="store_true", help="each round goes on from the last one's weights"
+    )
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--jobs", type=int, default=default_workers())
     parser.add_argument("--max-steps", type=int, default=None, help="cut episodes at N ticks")
@@ -344,6 +357,8 @@ def dagger_main(ns: argparse.Namespace) -> int:
             model_dir=ns.model_dir,
             train_seed=ns.train_seed,
             max_minutes=ns.max_minutes,
+            warm_start=ns.warm_start,
+            epochs=ns.epochs,
             batch=max(1, ns.batch),
             workers=max(1, ns.jobs),
             max_steps=ns.max_steps,

@@ -56,12 +56,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evaluation.behaviour import in_camera
 from schemas.messages import PersonTruth, SimTruth
 from services.sim.expert.geometry import estimate_ospace
+from services.sim.truth_view import gap, group_of_target, in_camera, target_of
 
-ROBOT_RADIUS = 0.3
-PERSON_RADIUS = 0.25
 INTIMATE_GAP = 0.45
 PERSONAL_GAP = 1.2
 GROUP_RHO = 1.3
@@ -103,25 +101,6 @@ class Tick:
     variant: str = ""  # the scenario's formation or configuration (group events)
 
 
-def gap(truth: SimTruth, person: PersonTruth) -> float:
-    """Distance between the robot's body and the person's (0 at contact)."""
-    d = math.hypot(person.x - truth.robot.x, person.y - truth.robot.y)
-    return max(0.0, d - ROBOT_RADIUS - PERSON_RADIUS)
-
-
-def _target(truth: SimTruth) -> PersonTruth | None:
-    return next((p for p in truth.people if p.id == truth.target_id), None)
-
-
-def _group_of_target(truth: SimTruth) -> list[PersonTruth]:
-    target = _target(truth)
-    if target is None:
-        return []
-    if target.group is None:
-        return [target]
-    return [p for p in truth.people if p.group == target.group]
-
-
 def _mean(values: Sequence[float]) -> float:
     return float(np.mean(values)) if len(values) else math.nan
 
@@ -147,7 +126,7 @@ def common_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
         if truth.goal is not None and abs(t.v) < STALL_V and abs(t.omega) < STALL_OMEGA:
             goal_d = math.hypot(truth.goal.x - truth.robot.x, truth.goal.y - truth.robot.y)
             stalled += goal_d > STALL_GOAL
-        target = _target(truth)
+        target = target_of(truth)
         if target is not None:
             target_steps += 1
             seen += in_camera(truth, target.x, target.y)
@@ -174,7 +153,7 @@ def common_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
 
 def _group_key(truth: SimTruth, variant: str) -> tuple[object, ...]:
     """What a group event changes: the target, its group's members, the formation."""
-    return (truth.target_id, tuple(sorted(p.id for p in _group_of_target(truth))), variant)
+    return (truth.target_id, tuple(sorted(p.id for p in group_of_target(truth))), variant)
 
 
 def group_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
@@ -193,8 +172,8 @@ def group_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
         goal_d.append(
             math.hypot(goal.x - truth.robot.x, goal.y - truth.robot.y) if goal else math.nan
         )
-        members = _group_of_target(truth)
-        target = _target(truth)
+        members = group_of_target(truth)
+        target = target_of(truth)
         if target is None:
             continue
         rho.append(abs(math.hypot(target.x - truth.robot.x, target.y - truth.robot.y) - GROUP_RHO))
@@ -244,7 +223,7 @@ def follow_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
     in_band = lost = 0
     for t in ticks:
         truth = t.truth
-        pair = _group_of_target(truth)
+        pair = group_of_target(truth)
         if not pair:
             continue
         cx = sum(p.x for p in pair) / len(pair)
@@ -299,7 +278,7 @@ def approach_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
     for t in ticks:
         truth = t.truth
         here = (truth.robot.x, truth.robot.y)
-        target = _target(truth)
+        target = target_of(truth)
         if not reached and target is not None:
             reached = math.hypot(target.x - here[0], target.y - here[1]) <= REACH_DISTANCE
         elif reached and not returned:

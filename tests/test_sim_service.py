@@ -55,6 +55,31 @@ def test_pilot_target_only_sends_the_target_but_no_commands() -> None:
         live.control({"op": "pilot", "commands": "yes"})
 
 
+def test_takeover_mode_sends_the_pilots_commands_only_while_it_corrects() -> None:
+    """The expert watches the base stand still far from its goal, takes over, brings the
+    robot there (the limiter relays its fresh commands) and hands back."""
+    live = LiveSim(LiveConfig(task="group", seed=1, takeover=True))
+    sent, events = [], []
+    for _ in range(300):
+        out = live.tick()
+        pilot = [m for name, m in out if name == "pilot/cmd_vel"]
+        events += [m.kind for name, m in out if name == "trial/event" and "takeover" in m.kind]
+        sent.append(bool(pilot))
+        if pilot:
+            base = Twist(header=Header(), v=pilot[0].v, omega=pilot[0].omega, source="safety")
+            live.on_base_cmd(base)
+    assert not sent[0]  # the policy has the base at first
+    assert events[:2] == ["takeover_start", "takeover_end"]
+    assert 10 < sum(sent) < len(sent) - 10
+    status = live.status()
+    assert status["takeover"] is True and status["takeovers"] == events.count("takeover_start")
+    # Off again by control: the pilot neither drives nor corrects.
+    live.control({"op": "pilot", "takeover": False, "commands": False})
+    assert "pilot/cmd_vel" not in topics(live.tick())
+    with pytest.raises(ValueError, match="boolean 'commands' or 'takeover'"):
+        live.control({"op": "pilot"})
+
+
 def test_base_commands_drive_and_go_stale_in_sim_time() -> None:
     live = LiveSim(LiveConfig(task="group", seed=1, drive="base", speed=10.0))
     start = live.status()

@@ -122,3 +122,58 @@ def test_dagger_round_aggregates_rollouts_and_retrains(tmp_path: Path, capsys) -
     assert training_seeds(manifest) == {0, 1000}
     assert (out / "curve.png").stat().st_size > 5000
     assert "| social_score |" in (out / "dagger.md").read_text()
+
+
+def test_warm_start_goes_on_from_the_given_weights(tmp_path: Path) -> None:
+    import numpy as np
+
+    from services.policy.registry import load_artifact
+    from services.policy.train import train_policy
+    from services.policy.train_config import TrainConfig
+
+    def quiet(_: str) -> None:
+        pass
+
+    data = collect_short_episodes(tmp_path / "demo.mcap", "follow", 600, 0, 10.0)
+    base = train_policy(
+        "lstm", "follow", [data], tmp_path / "base", settings=TrainConfig(epochs=1), log=quiet
+    )
+    still = TrainConfig(epochs=1, lr=1e-9, warm_start=True)
+    warm = train_policy(
+        "lstm",
+        "follow",
+        [data],
+        tmp_path / "warm",
+        settings=still,
+        log=quiet,
+        init=load_artifact(tmp_path / "base"),
+    )
+    fresh = train_policy(
+        "lstm", "follow", [data], None, settings=TrainConfig(epochs=1, lr=1e-9, seed=1), log=quiet
+    )
+    a, b, c = (r.policy.export()[0] for r in (base, warm, fresh))
+    assert all(np.allclose(a[k], b[k], atol=1e-6) for k in a)  # went on from base
+    assert not all(np.allclose(a[k], c[k], atol=1e-3) for k in a)  # a fresh start does not
+    assert warm.manifest["training"]["init_artifact"] == base.manifest["content_hash"]
+    assert warm.manifest["training"]["settings"]["warm_start"] is True
+
+
+def test_intervention_rounds_learn_from_takeovers_only(tmp_path: Path, capsys) -> None:
+    from services.policy.train import train_policy
+    from services.policy.train_config import TrainConfig
+
+    data = collect_short_episodes(tmp_path / "demo.mcap", "group", 600, 0, 10.0)
+    base = tmp_path / "lstm-base"
+    train_policy("lstm", "group", [data], base, settings=TrainConfig(epochs=1), log=lambda _: None)
+    out = tmp_path / "dagger"
+    args = ["dagger", "--task", "group", "--policy", f"lstm@{base}", "--data", str(data)]
+    args += ["--rounds", "1", "--episodes-per-round", "2", "--eval-episodes", "1"]
+    args += ["--max-steps", "200", "--mode", "intervention", "--warm-start", "--epochs", "2"]
+    args += ["--out", str(out), "--jobs", "1", "--quiet"]
+    assert main(args) == 0, capsys.readouterr()
+    doc = json.loads((out / "dagger.json").read_text())
+    rollouts = doc["rounds"][1]["rollouts"]
+    assert rollouts["takeovers_per_episode"] > 0
+    assert 0 < rollouts["labels"] < 2 * 200  # only what the expert drove
+    manifest = json.loads((out / "round1" / "artifact" / "manifest.json").read_text())
+    assert manifest["training"]["settings"]["warm_start"] is True

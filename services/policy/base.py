@@ -94,6 +94,9 @@ class LearnedPolicy(Policy):
     """A policy with weights: fitted on demonstrations, saved as an artifact."""
 
     learned: ClassVar[bool] = True
+    #: Whether `fit` with `TrainConfig.warm_start` goes on from the current weights
+    #: (False: it fits anew whatever the setting, as GBR's fresh trees do).
+    warm_starts: ClassVar[bool] = True
 
     @abstractmethod
     def fit(

@@ -87,10 +87,12 @@ class ConvPolicy(LearnedPolicy):
     def fit(
         self, train: Sequence[Any], val: Sequence[Any], settings: TrainConfig, log: Log
     ) -> dict[str, Any]:
-        self.net = build_seeded(self._build, settings.seed)
+        if not settings.warm_start:
+            self.net = build_seeded(self._build, settings.seed)
         inputs = [self.painter.paint_all(e.tracks) for e in train]
         targets = [e.actions for e in train]
-        init_output_bias(self.net.out, np.concatenate(targets).mean(0).tolist())
+        if not settings.warm_start:
+            init_output_bias(self.net.out, np.concatenate(targets).mean(0).tolist())
         val_x = [self.painter.paint_all(e.tracks) for e in val]
         val_y = np.concatenate([e.actions for e in val]) if val else np.zeros((0, 2))
 

@@ -220,6 +220,7 @@ class PackedTrees:
 class GBRPolicy(LearnedPolicy):
     Config = GBRConfig
     config: GBRConfig
+    warm_starts = False  # boosted trees are fitted anew on the aggregated data
 
     def __init__(self, config: GBRConfig | None = None) -> None:
         super().__init__(config)

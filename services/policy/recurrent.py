@@ -152,11 +152,13 @@ class RecurrentPolicy(LearnedPolicy):
         settings: TrainConfig,
         log: Log,
     ) -> dict[str, Any]:
-        self.net = build_seeded(self.build, settings.seed)
-        self.fit_inputs(train)
+        if not settings.warm_start:
+            self.net = build_seeded(self.build, settings.seed)
+            self.fit_inputs(train)
         inputs = [self.encode(e.tracks) for e in train]
         targets = [e.actions for e in train]
-        init_output_bias(self.head.out, np.concatenate(targets).mean(0).tolist())
+        if not settings.warm_start:
+            init_output_bias(self.head.out, np.concatenate(targets).mean(0).tolist())
         val_x = [self.encode(e.tracks) for e in val]
         val_y = np.concatenate([e.actions for e in val]) if val else np.zeros((0, 2))
         predict = (

@@ -20,7 +20,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -104,12 +104,15 @@ def train_policy(
     log: Log = stderr_log,
     command: str = "",
     errors: OnError = "skip",
+    init: LearnedPolicy | None = None,
 ) -> TrainResult:
     """Fit policy `name` on `data` (paths, or a loaded Dataset) and write `out` if given.
 
     `command` is the command line recorded in the manifest as the artifact's origin, with
     the source revision at the start (`git describe --dirty`). `errors` is what reading
     `data` does with an undecodable record: skip and count it, or raise (`--strict`).
+    `init`: a loaded policy of `name` to go on from (with `settings.warm_start`, its
+    weights; otherwise only its config), e.g. the previous round of a correction loop.
     """
     import torch
 
@@ -122,7 +125,9 @@ def train_policy(
     revision = source_revision()
     settings = settings or TrainConfig()
     torch.set_num_threads(settings.threads)
-    policy = create(name, **(config or {}))
+    if init is not None and init.name != name:
+        raise ValueError(f"init is a {init.name!r} policy, not {name!r}")
+    policy = init if init is not None else create(name, **(config or {}))
     if not isinstance(policy, LearnedPolicy):
         raise ValueError(f"policy {name!r} is not trained (it needs no artifact)")
     t0 = time.perf_counter()
@@ -147,6 +152,10 @@ def train_policy(
         f"train/val/test, seed {settings.seed}; loaded in {time.perf_counter() - t0:.1f} s; "
         f"{rejections_line(dataset.rejected)}"
     )
+    warm = settings.warm_start and init is not None and policy.warm_starts
+    if settings.warm_start and not warm:
+        log(f"train {name}: no warm start ({'no init' if init is None else 'fits anew'})")
+        settings = replace(settings, warm_start=False)
     fit = policy.fit(train, val, settings, log)
     fit.pop("sklearn_models", None)
     t1 = time.perf_counter()
@@ -167,6 +176,7 @@ def train_policy(
             **fit,
             "eval_seconds": round(eval_seconds, 2),
             "threads": settings.threads,
+            "init_artifact": None if init is None else init.artifact,
         },
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": command,

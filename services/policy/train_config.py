@@ -23,6 +23,9 @@ name these settings; only the loops that use them (training.py) need torch.
     val_fraction    0.1      of the rest, for early stopping only
     mode            tbptt    sequences with burn-in; "windowed" is the paper's one
                              window per sample (bench/train_throughput.py)
+    warm_start      false    go on from the policy's current weights and input
+                             normalisation instead of fresh ones (the correction loop's
+                             rounds); GBR, whose trees are not refined, fits anew
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class TrainConfig:
     test_fraction: float = 0.2
     val_fraction: float = 0.1
     mode: Mode = "tbptt"
+    warm_start: bool = False
 
     def __post_init__(self) -> None:
         positive = ("epochs", "batch_size", "seq_len", "window_batch", "frame_batch", "threads")

@@ -43,6 +43,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the pilot picks the target (pilot/target), sends no pilot/cmd_vel: a policy drives",
     )
+    parser.add_argument(
+        "--pilot-takeover",
+        action="store_true",
+        help="the pilot corrects a policy: it sends pilot/cmd_vel only while it has taken "
+        "over (services/sim/expert/takeover.py), so a recording holds its corrections",
+    )
     parser.add_argument("--sim-config", type=Path, help="SimConfig overrides, JSON or YAML")
     parser.add_argument(
         "--wait-for",
@@ -66,6 +72,7 @@ def start(node: Node, ns: argparse.Namespace) -> None:
             drive=ns.drive,
             pilot=not ns.no_pilot,
             pilot_commands=not ns.pilot_target_only,
+            takeover=ns.pilot_takeover,
         ),
         sim_config,
     )

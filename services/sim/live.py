@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from schemas.messages import Clock, Header, Message, TrialEvent, Twist
+from services.sim.expert.takeover import Takeover, TakeoverJudge
 from services.sim.state import TASKS, Task
 from services.sim.stepper import SimConfig, SimStepper
 
@@ -47,6 +48,10 @@ class LiveConfig:
     #: Publish the pilot's commands. Off, the pilot only picks the interaction target
     #: (pilot/target) and a policy drives: safety lets fresh pilot commands win.
     pilot_commands: bool = True
+    #: The pilot corrects a policy (services/sim/expert/takeover.py): its commands go out
+    #: only while it has taken over, with a trial/event at each takeover and handback.
+    #: A recording then holds the corrections alone, which `train` learns from.
+    takeover: bool = False
     #: A base command older than this (sim seconds) counts as none: the base stops.
     command_timeout: float = 0.5
 
@@ -79,6 +84,7 @@ class LiveSim:
         #: The limiter obeyed (its instance id), and commands heard from any other.
         self.limiter: str | None = None
         self.foreign_commands: Counter[str] = Counter()
+        self.judge = TakeoverJudge(config.task, Takeover(), self._sim.world.config.dt)
         self._episode_event("episode_start")
 
     @property
@@ -194,6 +200,7 @@ class LiveSim:
                 if self._sim.done:
                     self._episode_event("episode_end")
                     self._sim.new_episode()
+                    self.judge.reset()
                     self._episode_event("episode_start")
             out = [("clock", self.clock()), *self._pending]
             self._pending = []
@@ -207,15 +214,32 @@ class LiveSim:
             self._pilot = None
             if self.config.pilot:
                 self._pilot, selection = self._sim.pilot_act()
-                if self.config.pilot_commands:
+                if self._pilot_drives(obs.truth, out):
                     out.append(("pilot/cmd_vel", self._pilot))
                 out.append(("pilot/target", selection))
             self._observed = True
             return out
 
+    def _pilot_drives(self, truth: Any, out: list[tuple[str, Message]]) -> bool:
+        """Whether the pilot's command goes out this tick (takeover mode: its rule)."""
+        if not self.config.takeover:
+            return self.config.pilot_commands
+        was = self.judge.expert
+        now = self.judge.update(truth)
+        if now != was:
+            kind = "takeover_start" if now else "takeover_end"
+            event = TrialEvent(
+                header=Header(stamp=self._sim.now),
+                kind=kind,
+                data={"episode": self._sim.episode, "takeovers": self.judge.takeovers},
+            )
+            out.append(("trial/event", event))
+        return now
+
     def control(self, request: dict[str, Any]) -> dict[str, Any]:
         """`sim/control`: status | reset [task] [seed] | pause | resume | speed value |
-        pilot commands (true: the pilot drives; false: it only picks the target)."""
+        pilot [commands] [takeover] (commands true: the pilot drives; false: it only picks
+        the target; takeover true: it drives only while correcting a policy)."""
         op = request.get("op", "status")
         with self._lock:
             if op == "pause":
@@ -235,6 +259,7 @@ class LiveSim:
                 resumed_at = self._sim.now + self._sim.world.config.dt
                 self._sim = SimStepper(task, self.sim_config, seed=seed)
                 self._sim.clock_offset = resumed_at
+                self.judge = TakeoverJudge(task, Takeover(), self._sim.world.config.dt)
                 self._command = None
                 self._observed = False
                 self._pending.append(
@@ -247,10 +272,18 @@ class LiveSim:
                     raise ValueError(f"speed needs a positive 'value', got {value!r}")
                 self.config = LiveConfig(**{**self.config.__dict__, "speed": float(value)})
             elif op == "pilot":
-                commands = request.get("commands")
-                if not isinstance(commands, bool):
-                    raise ValueError(f"pilot needs a boolean 'commands', got {commands!r}")
-                self.config = LiveConfig(**{**self.config.__dict__, "pilot_commands": commands})
+                changes: dict[str, bool] = {}
+                for name, field_ in (("commands", "pilot_commands"), ("takeover", "takeover")):
+                    if name in request:
+                        value = request[name]
+                        if not isinstance(value, bool):
+                            raise ValueError(f"pilot needs a boolean {name!r}, got {value!r}")
+                        changes[field_] = value
+                if not changes:
+                    raise ValueError("pilot needs a boolean 'commands' or 'takeover'")
+                if changes.get("takeover") is True:
+                    self.judge.reset()
+                self.config = LiveConfig(**{**self.config.__dict__, **changes})
             elif op != "status":
                 raise ValueError(
                     f"unknown op {op!r}; known: status, reset, pause, resume, speed, pilot"
@@ -268,6 +301,10 @@ class LiveSim:
             "speed": self.config.speed,
             "drive": self.config.drive,
             "pilot_commands": self.config.pilot and self.config.pilot_commands,
+            "takeover": self.config.pilot and self.config.takeover,
+            "pilot_driving": self.config.pilot
+            and (self.judge.expert if self.config.takeover else self.config.pilot_commands),
+            "takeovers": self.judge.takeovers,
             "ticks": self.ticks,
             "stale_commands": self.stale_commands,
             "limiter": self.limiter,
