@@ -211,6 +211,13 @@ DEFERRED: tuple[Deferred, ...] = (
         "dagger_main",
     ),
     Deferred(
+        "relevance",
+        "the feature-relevance study: collect | analyze (AdaBoost over f1-f6)",
+        "evaluation.relevance.cli",
+        "add_relevance_args",
+        "relevance_main",
+    ),
+    Deferred(
         "render",
         "draw a recording top-down to MP4 or GIF",
         "evaluation.render",
