@@ -277,6 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
     estop.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a reply")
     estop.set_defaults(func=cmd_estop)
 
+    from telesocial.feedback import add_feedback_args, feedback_main
+
+    feedback = sub.add_parser("feedback", help="the visitor's button: hold a key on bad behaviour")
+    add_feedback_args(feedback)
+    feedback.set_defaults(func=feedback_main)
+
     schemas = sub.add_parser("schemas", help="export the JSON Schema of every message type")
     schemas.add_argument("--out", default="schemas/json", help="output folder")
     schemas.set_defaults(func=cmd_schemas)

@@ -12,8 +12,8 @@ from evaluation.relevance.analysis import evaluate, load_trajectories, stump_imp
 from evaluation.relevance.features import FeatureConfig, raw_features, trailing_mean
 from evaluation.relevance.labels import labels
 from evaluation.relevance.protocol import collect, plan
-from evaluation.relevance.visitor import PERSONALITIES, SimulatedVisitor, VisitorConfig
 from schemas.messages import Header, PersonTruth, Pose, SimTruth
+from services.sim.visitor import PERSONALITIES, SimulatedVisitor, VisitorConfig
 
 EXACT = FeatureConfig(sigma_s=0.0)
 

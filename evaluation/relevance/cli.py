@@ -23,7 +23,7 @@ from typing import Any
 from evaluation.relevance.analysis import EVALUATIONS, PAPER, agreement, load_trajectories, run_all
 from evaluation.relevance.features import DESCRIPTIONS, FEATURE_SETS
 from evaluation.relevance.protocol import DEFAULT_WIZARD_RATE, collect, stderr_progress
-from evaluation.relevance.visitor import SESSION_VISITORS
+from services.sim.visitor import SESSION_VISITORS
 from telesocial.provenance import command_line, made, markdown_block
 
 

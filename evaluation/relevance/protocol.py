@@ -13,7 +13,7 @@ session, a unique visitor evaluated the robot behavior." Here, per session:
 - a Wizard-of-Oz pilot drives (the expert with `wizard_rate` deliberately bad
   actions a minute, 3 by default: too close, too fast, cutting through, turning
   away; marked in `sim/truth`), to the target and back;
-- one simulated visitor (evaluation/relevance/visitor.py, a personality per
+- one simulated visitor (services/sim/visitor.py, a personality per
   session) watches and holds `trial/feedback` while it judges the behaviour bad.
 
 Each execution is one MCAP file (`session<S>/exec<NN>.mcap`), the lockstep
@@ -34,10 +34,10 @@ from typing import Any
 import numpy as np
 
 from evaluation.lockstep import LockstepRunner, make_perception
-from evaluation.relevance.visitor import PERSONALITIES, SESSION_VISITORS, SimulatedVisitor
 from schemas.mcap_io import McapWriter
 from schemas.messages import Header, TrialEvent
 from services.sim.stepper import SimConfig
+from services.sim.visitor import PERSONALITIES, SESSION_VISITORS, SimulatedVisitor
 from telesocial.config import with_overrides
 
 LAYOUTS: dict[str, tuple[float, float]] = {"near": (4.0, 5.0), "far": (5.5, 6.5)}

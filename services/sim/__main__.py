@@ -49,6 +49,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="the pilot corrects a policy: it sends pilot/cmd_vel only while it has taken "
         "over (services/sim/expert/takeover.py), so a recording holds its corrections",
     )
+    parser.add_argument(
+        "--visitor",
+        default="",
+        help="a simulated remote visitor presses trial/feedback (strict, relaxed, proxemic, "
+        "kinetic, random, known-distance; services/sim/visitor.py)",
+    )
     parser.add_argument("--sim-config", type=Path, help="SimConfig overrides, JSON or YAML")
     parser.add_argument(
         "--wait-for",
@@ -73,6 +79,7 @@ def start(node: Node, ns: argparse.Namespace) -> None:
             pilot=not ns.no_pilot,
             pilot_commands=not ns.pilot_target_only,
             takeover=ns.pilot_takeover,
+            visitor=ns.visitor,
         ),
         sim_config,
     )

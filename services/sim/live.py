@@ -30,6 +30,7 @@ from schemas.messages import Clock, Header, Message, TrialEvent, Twist
 from services.sim.expert.takeover import Takeover, TakeoverJudge
 from services.sim.state import TASKS, Task
 from services.sim.stepper import SimConfig, SimStepper
+from services.sim.visitor import PERSONALITIES, SimulatedVisitor
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,9 @@ class LiveConfig:
     #: only while it has taken over, with a trial/event at each takeover and handback.
     #: A recording then holds the corrections alone, which `train` learns from.
     takeover: bool = False
+    #: A simulated remote visitor (services/sim/visitor.py PERSONALITIES) watches and
+    #: presses trial/feedback while it judges the behaviour bad ("": none).
+    visitor: str = ""
     #: A base command older than this (sim seconds) counts as none: the base stops.
     command_timeout: float = 0.5
 
@@ -85,6 +89,14 @@ class LiveSim:
         self.limiter: str | None = None
         self.foreign_commands: Counter[str] = Counter()
         self.judge = TakeoverJudge(config.task, Takeover(), self._sim.world.config.dt)
+        self.visitor: SimulatedVisitor | None = None
+        if config.visitor:
+            if config.visitor not in PERSONALITIES:
+                known = ", ".join(PERSONALITIES)
+                raise ValueError(f"unknown visitor {config.visitor!r}; known: {known}")
+            self.visitor = SimulatedVisitor(
+                PERSONALITIES[config.visitor], seed=config.seed, dt=self._sim.world.config.dt
+            )
         self._episode_event("episode_start")
 
     @property
@@ -198,6 +210,11 @@ class LiveSim:
                 self._sim.advance(*self._base_command(self._pilot))
                 self.ticks += 1
                 if self._sim.done:
+                    if self.visitor is not None:
+                        self._pending += [
+                            ("trial/feedback", m) for m in self.visitor.release(self._sim.now)
+                        ]
+                        self.visitor.reset()
                     self._episode_event("episode_end")
                     self._sim.new_episode()
                     self.judge.reset()
@@ -211,6 +228,8 @@ class LiveSim:
                 ("sensors/rgbd", obs.rgbd),
                 ("base/odom", obs.odom),
             ]
+            if self.visitor is not None:
+                out += [("trial/feedback", m) for m in self.visitor.observe(obs.truth)]
             self._pilot = None
             if self.config.pilot:
                 self._pilot, selection = self._sim.pilot_act()
@@ -305,6 +324,7 @@ class LiveSim:
             "pilot_driving": self.config.pilot
             and (self.judge.expert if self.config.takeover else self.config.pilot_commands),
             "takeovers": self.judge.takeovers,
+            "visitor": self.config.visitor,
             "ticks": self.ticks,
             "stale_commands": self.stale_commands,
             "limiter": self.limiter,
