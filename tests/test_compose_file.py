@@ -3,6 +3,7 @@ and the compose parser's handling of the format's variants and errors."""
 
 from __future__ import annotations
 
+import argparse
 import fnmatch
 import importlib.metadata
 import importlib.util
@@ -100,6 +101,23 @@ def test_every_referenced_network_is_declared() -> None:
 def test_service(name: str) -> None:
     compose = repo_compose()
     check_service(compose.services[name], compose)
+
+
+def test_the_relevance_trial_compose_file() -> None:
+    """compose.relevance.yaml: the same shared part, the approach task with the wizard,
+    no policy (the wizard drives), and its sim flags are the sim's own."""
+    compose = load_compose(REPO / "compose.relevance.yaml", environ={})
+    services = {n: s for n, s in compose.services.items() if not s.is_router}
+    assert sorted(services) == ["perception", "recorder", "safety", "sim"]
+    for spec in services.values():
+        check_service(spec, compose)
+    sim = services["sim"].command
+    assert sim[sim.index("--task") + 1] == "approach" and "--wizard-rate" in sim
+    from services.sim.__main__ import add_args  # the flags parse as the service's own
+
+    parser = argparse.ArgumentParser()
+    add_args(parser)
+    parser.parse_args(sim[3:])
 
 
 def test_start_order_puts_the_router_first() -> None:

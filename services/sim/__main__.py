@@ -20,7 +20,7 @@ from pathlib import Path
 from services.sim.live import LiveConfig, LiveSim
 from services.sim.state import TASKS
 from services.sim.stepper import SimConfig
-from telesocial.config import load_file
+from telesocial.config import load_file, with_overrides
 from telesocial.node import Node
 from telesocial.service import service_main
 
@@ -55,6 +55,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help="a simulated remote visitor presses trial/feedback (strict, relaxed, proxemic, "
         "kinetic, random, known-distance; services/sim/visitor.py)",
     )
+    parser.add_argument(
+        "--wizard-rate",
+        type=float,
+        default=None,
+        help="Wizard of Oz: the pilot's deliberately bad actions a minute (feature relevance)",
+    )
     parser.add_argument("--sim-config", type=Path, help="SimConfig overrides, JSON or YAML")
     parser.add_argument(
         "--wait-for",
@@ -70,6 +76,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 def start(node: Node, ns: argparse.Namespace) -> None:
     sim_config = load_file(SimConfig, ns.sim_config) if ns.sim_config else SimConfig()
+    if ns.wizard_rate is not None:
+        sim_config = with_overrides(sim_config, {"pilot": {"wizard_rate": ns.wizard_rate}})
     live = LiveSim(
         LiveConfig(
             task=ns.task,
