@@ -62,7 +62,7 @@ def cmd_top(ns: argparse.Namespace) -> int:
 
 
 def cmd_echo(ns: argparse.Namespace) -> int:
-    counts = {"shown": 0, "rejected": 0}
+    counts = {"shown": 0, "rejected": 0, "closed": 0}
     with client_node(ns, "echo") as node:
 
         def show(raw: RawSample) -> None:
@@ -77,13 +77,26 @@ def cmd_echo(ns: argparse.Namespace) -> int:
                     counts["rejected"] += 1
                     print(f"REJECTED {name}: {exc}", file=sys.stderr, flush=True)
                     return
+            if counts["closed"]:
+                return
+            try:
+                print(body if ns.no_key else f"{name} {body}", flush=True)
+            except BrokenPipeError:
+                # The reader went away (`| head`): stop quietly, as cat does.
+                counts["closed"] = 1
+                node.stop()
+                return
             counts["shown"] += 1
-            print(body if ns.no_key else f"{name} {body}", flush=True)
             if ns.count and counts["shown"] >= ns.count:
                 node.stop()
 
         node.subscribe_raw(node.key(ns.key), show)
         node.run(ns.timeout)
+    if counts["closed"]:
+        # Point stdout at /dev/null: the interpreter's final flush must not fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     print(f"echo: {counts['shown']} messages, {counts['rejected']} rejected", file=sys.stderr)
     return 0 if counts["shown"] or not ns.count else 1
 

@@ -162,6 +162,35 @@ def test_echo_prints_decoded_messages_and_reports_rejections(router: str) -> Non
     assert "REJECTED pilot/cmd_vel" in err
 
 
+def test_echo_into_a_closed_pipe_stops_quietly(router: str) -> None:
+    """`telesocial echo ... | head -n 2`: once the reader is gone, echo exits 0 at once,
+    with no 'handler failed' error and no traceback."""
+    args = ZenohArgs(mode="client", connect=[router], robot="testbot")
+    cmd = [sys.executable, "-m", "telesocial.cli", "echo", "pilot/cmd_vel"]
+    cmd += ["--connect", router, "--robot", "testbot", "--timeout", "30"]
+    shell = f"{' '.join(cmd)} | head -n 2"
+    proc = subprocess.Popen(
+        ["bash", "-c", f"set -o pipefail; {shell}"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        with Node("pilot", args, handle_signals=False, open_timeout=5) as node:
+            deadline = time.monotonic() + 30 * LOADED
+            while proc.poll() is None and time.monotonic() < deadline:
+                node.publish("pilot/cmd_vel", twist(0.5))
+                time.sleep(0.05)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err  # pipefail: echo's own exit status
+    assert len(out.strip().splitlines()) == 2
+    assert "failed" not in err and "Traceback" not in err and "BrokenPipe" not in err, err
+
+
 def _start_relay(router: str) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen(
