@@ -427,7 +427,8 @@ def eval_tracking_main(ns: argparse.Namespace) -> int:
     try:
         recording = load_recording(ns.recording, strict=getattr(ns, "strict", False))
     except (OSError, ValueError, SchemaError) as exc:
-        print(f"telesocial eval-tracking: {ns.recording}: {exc}", file=sys.stderr)
+        where = "" if str(ns.recording) in str(exc) else f"{ns.recording}: "
+        print(f"telesocial eval-tracking: {where}{exc}", file=sys.stderr)
         return 2
     if not any(t.truth is not None for t in recording.ticks):
         print(f"telesocial eval-tracking: {ns.recording} has no sim/truth", file=sys.stderr)

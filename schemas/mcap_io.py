@@ -26,7 +26,7 @@ from typing import IO, Any, BinaryIO, Literal
 
 import zstandard
 from mcap.data_stream import RecordBuilder
-from mcap.exceptions import McapError
+from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Footer, Metadata, Schema
 from mcap.records import Header as McapHeader
@@ -37,7 +37,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType, Writer
 
 from schemas.codec import decode, encode, json_schema_bytes, type_for
-from schemas.errors import SchemaError
+from schemas.errors import SchemaError, TelesocialError
 from schemas.messages import Message
 from schemas.topics import DEFAULT_ROBOT, TOPICS, validate_robot
 
@@ -485,6 +485,10 @@ def _scan(stream: IO[bytes]) -> _Linear:
     return out
 
 
+class RecordingError(TelesocialError, ValueError):
+    """A file that is not an MCAP recording at all (`recover` cannot help either)."""
+
+
 class McapReader:
     """Reads a telesocial MCAP back into typed messages (a context manager).
 
@@ -517,6 +521,10 @@ class McapReader:
             source = self._owned
         try:
             self._open(source)
+        except InvalidMagic:
+            self.close()
+            name = getattr(source, "name", "the input")
+            raise RecordingError(f"{name}: not an MCAP recording (bad magic bytes)") from None
         except BaseException:
             self.close()
             raise

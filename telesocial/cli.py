@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -18,6 +19,7 @@ from schemas.errors import SchemaError
 from schemas.messages import MESSAGE_TYPES
 from schemas.topics import QUERYABLES, TOPICS, relative
 from telesocial.client import add_client_args, client_node
+from telesocial.errors import TelesocialError
 from telesocial.logs import setup_logging
 from telesocial.monitor import TopModel, render_top
 from telesocial.node import RawSample
@@ -317,11 +319,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(ns, "deferred", False):
         ns.rest = rest
     elif rest:
-        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+        # The subcommand's usage, not the top level's: that is the one the flag belongs to.
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        sub.choices[ns.command].error(f"unrecognized arguments: {' '.join(rest)}")
     setup_logging(ns.log_level or ("WARNING" if ns.command in ("top", "echo") else None))
     try:
         return int(ns.func(ns) or 0)
-    except ConnectionError as exc:
+    except (ConnectionError, TelesocialError, OSError) as exc:
+        # One line a person reads, not a traceback: what failed and on what.
+        # `--log-level DEBUG` shows the traceback too.
+        logging.getLogger("telesocial").debug("%s failed", ns.command, exc_info=True)
         print(f"telesocial {ns.command}: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -162,6 +162,33 @@ def test_echo_prints_decoded_messages_and_reports_rejections(router: str) -> Non
     assert "REJECTED pilot/cmd_vel" in err
 
 
+def test_bad_inputs_get_one_line_errors_and_the_subcommands_usage(tmp_path: Path) -> None:
+    """No tracebacks for a user's mistakes: a path that cannot be written, a file that
+    is not a recording, a misspelled flag (whose usage is the subcommand's)."""
+    cases = [
+        (["collect", "--task", "group", "--steps", "5", "--out", "/proc/nope/x.mcap"], "collect"),
+        (["render", str(ROOT / "README.md"), "--out", str(tmp_path / "x.gif")], "render"),
+        (
+            ["train", "--policy", "gbr", "--task", "group", "--data", str(ROOT / "README.md")]
+            + ["--out", str(tmp_path / "a")],
+            "train",
+        ),
+    ]
+    for args, name in cases:
+        done = telesocial(*args, timeout=60 * LOADED)
+        err = done.stderr.strip()
+        assert done.returncode != 0 and "Traceback" not in err, err
+        assert err.splitlines()[-1].startswith(f"telesocial {name}: "), err
+        assert len(err.splitlines()) <= 2, err
+    assert "not an MCAP recording" in telesocial(*cases[1][0]).stderr
+    for args, usage in (
+        (["top", "--bogus"], "telesocial top"),
+        (["collect", "--stpes", "3"], "telesocial collect"),
+    ):
+        done = telesocial(*args)
+        assert done.returncode == 2 and done.stderr.startswith(f"usage: {usage} "), done.stderr
+
+
 def test_echo_into_a_closed_pipe_stops_quietly(router: str) -> None:
     """`telesocial echo ... | head -n 2`: once the reader is gone, echo exits 0 at once,
     with no 'handler failed' error and no traceback."""
