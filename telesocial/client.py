@@ -23,7 +23,7 @@ def add_client_args(parser: argparse.ArgumentParser) -> None:
     """The Zenoh flags (router, robot prefix) and how long to wait for the router."""
     add_zenoh_args(parser)
     parser.add_argument(
-        "--open-timeout", type=float, default=10.0, help="seconds to wait for the router"
+        "--open-timeout", type=float, default=3.0, help="seconds to wait for the router (3)"
     )
 
 

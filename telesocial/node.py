@@ -192,11 +192,20 @@ class Node:
                 return zenoh.open(self.args.zenoh_config())
             except zenoh.ZError as exc:
                 if deadline is not None and time.monotonic() + delay > deadline:
+                    # zenoh's own text ends in a Rust source path: the endpoint says enough.
+                    where = ", ".join(self.args.connect) or "(no --connect endpoint)"
                     raise ConnectionError(
-                        f"{self.service}: no zenoh router at {', '.join(self.args.connect)}: {exc}"
+                        f"no zenoh router answered at {where} within {self._open_timeout:g} s "
+                        "(is the stack up? `telesocial up`; --connect ENDPOINT for another)"
                     ) from exc
                 if delay == 0.2:
-                    log.warning("%s: waiting for a router at %s", self.service, self.args.connect)
+                    # A service says so; a CLI tool fails in a line of its own soon enough.
+                    log.log(
+                        logging.WARNING if self._announce else logging.DEBUG,
+                        "%s: waiting for a router at %s",
+                        self.service,
+                        self.args.connect,
+                    )
                 if self._stop.wait(delay):
                     raise ConnectionError(
                         f"{self.service}: stopped while waiting for a router"

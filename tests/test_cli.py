@@ -189,6 +189,20 @@ def test_bad_inputs_get_one_line_errors_and_the_subcommands_usage(tmp_path: Path
         assert done.returncode == 2 and done.stderr.startswith(f"usage: {usage} "), done.stderr
 
 
+def test_no_router_is_said_in_one_line_soon() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    for tool in (["estop"], ["top", "--once", "1"], ["policy", "status"]):
+        started = time.monotonic()
+        done = telesocial(*tool, "--connect", endpoint, timeout=30 * LOADED)
+        took = time.monotonic() - started
+        err = done.stderr.strip()
+        assert done.returncode == 1, (tool, err)
+        assert err == err.splitlines()[0], err  # one line
+        assert f"no zenoh router answered at {endpoint}" in err and "--connect" in err
+        assert ".rs" not in err and "cargo" not in err
+        assert took < 8 * LOADED, took  # 3 s of waiting plus the start of a Python process
+
+
 def test_echo_into_a_closed_pipe_stops_quietly(router: str) -> None:
     """`telesocial echo ... | head -n 2`: once the reader is gone, echo exits 0 at once,
     with no 'handler failed' error and no traceback."""

@@ -428,3 +428,14 @@ def test_hardcoded_keeps_the_closest_person_at_social_distance() -> None:
     assert omega == -LIMITS.omega_max and v == 0.0
     v, omega = one(20.0, 0.0)
     assert v == LIMITS.v_max
+
+
+def test_a_directory_given_as_a_policy_name_gets_the_name_at_dir_hint() -> None:
+    from services.policy.catalog import LoadError, load_policy, parse_spec
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    with pytest.raises(LoadError, match=r"give NAME@DIR, e\.g\. lstm@lstm-group"):
+        load_policy(parse_spec("lstm-group"), models)
+    with pytest.raises(LoadError) as plain:
+        load_policy(parse_spec("nosuch"), models)
+    assert "NAME@DIR" not in str(plain.value)

@@ -113,13 +113,27 @@ def scan_artifacts(model_dir: str | Path) -> tuple[list[ArtifactInfo], list[str]
     return found, broken
 
 
+def _artifact_hint(name: str, model_dir: str | Path) -> str:
+    """A hint for a spec that names an artifact directory instead of a policy."""
+    for candidate in (Path(name), Path(model_dir) / name):
+        if (candidate / MANIFEST).is_file():
+            try:
+                policy = read_manifest(candidate)["policy"]
+            except ArtifactError:
+                policy = "NAME"
+            return f"; {name!r} is an artifact directory: give NAME@DIR, e.g. {policy}@{name}"
+    if "/" in name:
+        return "; to run an artifact give NAME@DIR, e.g. lstm@models/lstm-group"
+    return ""
+
+
 def resolve_artifact(spec: Spec, model_dir: str | Path, task: str = "") -> Path | None:
     """The artifact directory `spec` means (None for a policy that takes none); a bare
     name prefers artifacts of `task`."""
     try:
         cls = policy_class(spec.name)
     except UnknownPolicyError as exc:
-        raise LoadError(str(exc)) from None
+        raise LoadError(f"{exc}{_artifact_hint(spec.name, model_dir)}") from None
     root = Path(model_dir)
     if not cls.learned:
         if spec.artifact is not None:
