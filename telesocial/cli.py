@@ -248,7 +248,23 @@ def cmd_estop(ns: argparse.Namespace) -> int:
     with client_node(ns, "estop") as node:
         replies = node.query("safety/control", request, timeout=ns.timeout)
     for reply in replies:
-        print(json.dumps(reply.data, indent=2))
+        data = reply.data
+        if ns.json:
+            print(json.dumps(data, indent=2))
+        elif not reply.ok or "error" in data:
+            print(f"telesocial estop: refused: {data.get('error', data)}", file=sys.stderr)
+        elif data.get("estop_latched"):
+            why = data.get("estop_reason") or "no reason given"
+            print(
+                f"e-stop ENGAGED ({why}; by {data.get('estop_origin') or '?'}): "
+                "the base is held at zero"
+            )
+        else:
+            out = data.get("output") or {}
+            print(
+                f"e-stop released: safety is {data.get('state', '?')}, output "
+                f"{out.get('v', 0.0):.2f} m/s, {out.get('omega', 0.0):.2f} rad/s"
+            )
     if not any(r.ok for r in replies):
         print("telesocial estop: no safety service answered", file=sys.stderr)
         return 1
@@ -290,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     estop.add_argument("--reset", action="store_true", help="release the latch")
     estop.add_argument("--reason", default="", help="why, recorded in the safety status")
     estop.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for a reply")
+    estop.add_argument("--json", action="store_true", help="the raw JSON reply (for scripts)")
     estop.set_defaults(func=cmd_estop)
 
     from telesocial.feedback import add_feedback_args, feedback_main
@@ -322,7 +339,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The subcommand's usage, not the top level's: that is the one the flag belongs to.
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         sub.choices[ns.command].error(f"unrecognized arguments: {' '.join(rest)}")
-    setup_logging(ns.log_level or ("WARNING" if ns.command in ("top", "echo") else None))
+    # Tools a person reads print their own lines; INFO logs would say each thing twice.
+    quiet = ("top", "echo", "estop", "feedback", "policy", "record", "recover")
+    setup_logging(ns.log_level or ("WARNING" if ns.command in quiet else None))
     try:
         return int(ns.func(ns) or 0)
     except (ConnectionError, TelesocialError, OSError) as exc:

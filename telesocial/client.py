@@ -14,6 +14,8 @@ import json
 import logging
 import os
 import sys
+from collections.abc import Callable
+from typing import Any
 
 from telesocial.node import Node
 from telesocial.zenoh_config import add_zenoh_args, zenoh_args
@@ -37,10 +39,16 @@ def client_node(ns: argparse.Namespace, tool: str) -> Node:
 
 
 def control_query(
-    ns: argparse.Namespace, tool: str, queryable: str, request: dict[str, object], nobody: str
+    ns: argparse.Namespace,
+    tool: str,
+    queryable: str,
+    request: dict[str, object],
+    nobody: str,
+    describe: Callable[[dict[str, Any]], str] | None = None,
 ) -> int:
-    """Send one control request, print every reply as JSON; 1 if nobody answered (`nobody`
-    says who was expected) or a reply is an error, else 0."""
+    """Send one control request and print every reply: as `describe` words it for a
+    person, or as JSON (`--json`, or no `describe`); 1 if nobody answered (`nobody` says
+    who was expected) or a reply is an error, else 0."""
     if getattr(ns, "log_level", None) is None:
         logging.getLogger().setLevel(logging.WARNING)
     with client_node(ns, tool) as node:
@@ -50,7 +58,15 @@ def control_query(
         return 1
     code = 0
     for reply in replies:
-        print(json.dumps(reply.data, indent=2))
-        if not reply.ok or "error" in reply.data:
-            code = 1
+        failed = not reply.ok or "error" in reply.data
+        if describe is None or getattr(ns, "json", False):
+            print(json.dumps(reply.data, indent=2))
+        elif failed:
+            print(
+                f"telesocial {tool}: refused: {reply.data.get('error', reply.data)}",
+                file=sys.stderr,
+            )
+        else:
+            print(describe(reply.data))
+        code = 1 if failed else code
     return code

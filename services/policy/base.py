@@ -66,6 +66,8 @@ class Policy(ABC):
         self.artifact = ""
         #: The task of the artifact's demonstrations ("" if none).
         self.task = ""
+        #: The artifact directory it was loaded from ("" if none), as given.
+        self.artifact_path = ""
 
     @abstractmethod
     def reset(self) -> None:

@@ -124,6 +124,7 @@ def load_artifact(path: str | Path) -> Policy:
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise ArtifactError(f"{path}: weights do not fit the manifest: {exc}") from None
     policy.artifact = manifest["content_hash"]
+    policy.artifact_path = str(path)
     task = manifest.get("task", "")
     policy.task = task if isinstance(task, str) else ""
     policy.reset()

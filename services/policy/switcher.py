@@ -581,8 +581,10 @@ class PolicySwitcher:
         return {
             "active": a.name,
             "active_artifact": a.artifact,
+            "active_path": a.artifact_path,
             "shadow": s.name if s else "",
             "shadow_artifact": s.artifact if s else "",
+            "shadow_path": s.artifact_path if s else "",
         }
 
     @property
