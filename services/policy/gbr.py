@@ -255,8 +255,12 @@ class GBRPolicy(LearnedPolicy):
         vy = np.concatenate([e.actions for e in val]).astype(np.float64) if val else y[:0]
         models, keep, info = [], [], {}
         started = time.perf_counter()
+        cap = settings.max_minutes * 60 if settings.max_minutes else None
         for o, output in enumerate(("v", "omega")):
             t0 = time.perf_counter()
+            # The cap is shared: each output may use up to its half of what is left.
+            until = None if cap is None else started + cap * (o + 1) / 2
+            capped = [False]
             model = GradientBoostingRegressor(
                 loss="squared_error",
                 n_estimators=c.n_estimators,
@@ -266,27 +270,44 @@ class GBRPolicy(LearnedPolicy):
                 random_state=settings.seed,
             )
 
-            def monitor(i: int, _model: Any, _locals: Any, output: str = output) -> bool:
+            def monitor(
+                i: int,
+                _model: Any,
+                _locals: Any,
+                output: str = output,
+                until: float | None = until,
+                capped: list[bool] = capped,
+            ) -> bool:
                 if (i + 1) % 50 == 0:
                     log(f"train gbr: {output}: {i + 1}/{c.n_estimators} trees")
+                if until is not None and time.perf_counter() >= until:
+                    capped[0] = True
+                    return True  # sklearn keeps the trees fitted so far
                 return False
 
             model.fit(x, y[:, o], monitor=monitor)
+            fitted = int(model.n_estimators_)
+            if capped[0]:
+                log(
+                    f"train gbr: {output}: stopped at {fitted}/{c.n_estimators} trees: "
+                    f"the time cap of {settings.max_minutes:g} min (--max-minutes)"
+                )
             if len(vx):
                 curve = [float(np.mean((p - vy[:, o]) ** 2)) for p in model.staged_predict(vx)]
                 best = int(np.argmin(curve)) + 1
             else:
-                curve, best = [], c.n_estimators
+                curve, best = [], fitted
             models.append(model)
             keep.append(best)
             info[output] = {
-                "trees_fitted": c.n_estimators,
+                "trees_fitted": fitted,
+                "time_capped": capped[0],
                 "trees_kept": best,
                 "val_mse": curve[best - 1] if curve else None,
                 "seconds": round(time.perf_counter() - t0, 2),
             }
             log(
-                f"train gbr: {output}: kept {best}/{c.n_estimators} trees "
+                f"train gbr: {output}: kept {best}/{fitted} trees "
                 f"(val MSE {info[output]['val_mse']}), {time.perf_counter() - t0:.0f} s"
             )
         self.trees = PackedTrees.from_sklearn(models, keep)

@@ -141,7 +141,7 @@ def _run_epochs(
     started = time.perf_counter()
     train_seconds = 0.0
     samples = 0
-    stop_reason = "epochs"
+    stop_reason = f"the epoch cap of {settings.epochs}"
     epoch = 0
     for epoch in range(1, settings.epochs + 1):
         net.train()
@@ -181,8 +181,13 @@ def _run_epochs(
             stop_reason = f"early stop: no better validation MSE for {settings.patience} epochs"
             break
         if settings.max_minutes and elapsed >= settings.max_minutes * 60:
-            stop_reason = f"time cap of {settings.max_minutes} min"
+            stop_reason = f"the time cap of {settings.max_minutes:g} min (--max-minutes)"
             break
+    # Why it ended, on screen: a cap cutting training short must not hide in the manifest.
+    log(
+        f"train {label}: stopped after epoch {epoch}: {stop_reason}; "
+        f"keeping epoch {stopper.best_epoch} (val {stopper.best:.5f})"
+    )
     if stopper.state is not None:
         net.load_state_dict(stopper.state)
     net.eval()

@@ -488,7 +488,11 @@ class Recorder:
     def start(self, name: str | None = None) -> dict[str, Any]:
         with self._file_lock:
             if self._recording is not None:
-                raise RecorderError(f"already recording {self._recording.name}; stop it first")
+                raise RecorderError(
+                    f"already recording {self._recording.name} (the recorder starts one by "
+                    "itself unless run with --no-autostart): `record stop` first, or "
+                    "`record split` to go on in a new file"
+                )
             name = name or time.strftime("rec-%Y%m%dT%H%M%S", time.localtime(self._clock()))
             recording = Recording(
                 name, self.config, self._metadata, clock=self._clock, stamps=self._stamps
