@@ -7,6 +7,7 @@ import importlib
 import json
 import logging
 import os
+import shutil
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -47,13 +48,17 @@ def cmd_top(ns: argparse.Namespace) -> int:
             poll_stats()
             snap = model.snapshot()
             tty = sys.stdout.isatty() and not os.environ.get("NO_COLOR")
-            print(json.dumps(snap, indent=2) if ns.json else render_top(snap, color=tty))
+            width = shutil.get_terminal_size((80, 24)).columns
+            print(json.dumps(snap, indent=2) if ns.json else render_top(snap, tty, width))
             return 0
         tty = sys.stdout.isatty()
         while not node.stopping:
             poll_stats()
             snap = model.snapshot()
-            text = json.dumps(snap) if ns.json else render_top(snap, color=tty)
+            # A frame fits the terminal, so the header never scrolls away.
+            size = shutil.get_terminal_size((80, 24))
+            height = size.lines - 1 if tty else None
+            text = json.dumps(snap) if ns.json else render_top(snap, tty, size.columns, height)
             # Clear and redraw on a terminal; plain successive frames otherwise.
             print(("\x1b[H\x1b[2J" if tty and not ns.json else "") + text, flush=True)
             node.run(ns.interval)

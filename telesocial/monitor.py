@@ -118,8 +118,17 @@ class TopModel:
         by_instance = {
             instance: {
                 "alive": alive,
+                # Since this monitor saw it come (or go); `uptime_s`: the service's own.
                 "for_s": round(now - self.since[(name, instance)], 1),
+                "uptime_s": self.nodes.get((name, instance), {}).get("uptime"),
                 "pid": self.nodes.get((name, instance), {}).get("pid"),
+                "wildcards": {
+                    key: sub
+                    for key, sub in self.nodes.get((name, instance), {})
+                    .get("subscriptions", {})
+                    .items()
+                    if "*" in key and not key.startswith("alive/")
+                },
                 "counters": self.nodes.get((name, instance), {}).get("counters", {}),
                 "loops": self.nodes.get((name, instance), {}).get("loops", {}),
             }
@@ -141,7 +150,9 @@ class TopModel:
             if not self.alive.get(service, {}).get(instance, False):
                 continue
             for name, sub in stats.get("subscriptions", {}).items():
-                if name.startswith("alive/"):
+                # Liveliness, and wildcard subscriptions (the recorder's `**`): not a
+                # topic row; a wildcard's counts show on its service's line.
+                if name.startswith("alive/") or "*" in name:
                     continue
                 total = totals.setdefault(name, {"rejected": 0, "dropped": 0})
                 total["rejected"] += int(sub.get("rejected", 0))
@@ -149,11 +160,32 @@ class TopModel:
         return totals
 
 
-def render_top(snapshot: dict[str, Any], color: bool = False) -> str:
-    """The text screen of `telesocial top`; `color`: duplicates in red (a terminal)."""
-    lines = [f"telesocial top — robot {snapshot['robot']}", ""]
+def _cut(text: str, width: int) -> str:
+    return text if len(text) <= width else text[: max(0, width - 1)] + "…"
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "-"
+    if seconds < 60:
+        return f"{seconds:.1f}s"
+    if seconds < 3600:
+        return f"{seconds // 60:.0f}m{seconds % 60:02.0f}s"
+    return f"{seconds // 3600:.0f}h{seconds % 3600 // 60:02.0f}m"
+
+
+def render_top(
+    snapshot: dict[str, Any], color: bool = False, width: int = 80, height: int | None = None
+) -> str:
+    """The text screen of `telesocial top`, at most `width` columns (80 by default) and,
+    given a `height`, that many lines: topics with no messages are then folded into one
+    line, and the rest cut with a count. `color`: duplicates in red (a terminal)."""
+    width = max(60, width)
+    lines = [f"telesocial top — robot {snapshot['robot']}"]
     services = snapshot["services"]
-    lines.append(f"SERVICES ({sum(s['alive'] for s in services.values())} alive)")
+    lines.append(
+        f"SERVICES ({sum(s['alive'] for s in services.values())} alive)    UP = its uptime"
+    )
     if not services:
         lines.append("  (none seen yet)")
     for name, svc in services.items():
@@ -162,32 +194,53 @@ def render_top(snapshot: dict[str, Any], color: bool = False) -> str:
             if not one["alive"] and svc["alive"]:
                 continue  # an instance that went while another runs: not news
             state = "alive" if one["alive"] else "GONE "
+            up = _duration(one.get("uptime_s") if one["alive"] else one["for_s"])
             loops = ", ".join(
-                f"{loop}: {info['ticks']} ticks {info['overruns']} overruns"
+                f"{loop} {info['ticks']} ticks {info['overruns']} over"
                 for loop, info in one["loops"].items()
             )
+            wild = ", ".join(
+                f"{key} rej {sub.get('rejected', 0)} drop {sub.get('dropped', 0)}"
+                for key, sub in one.get("wildcards", {}).items()
+            )
             pid = f"pid {one['pid']}" if one["pid"] else ""
-            line = f"  {name:<16} {state} {one['for_s']:>7.1f}s  {pid:<10} {loops}".rstrip()
+            detail = "; ".join(x for x in (wild, loops) if x)  # drops first: they matter more
+            line = _cut(f"  {name:<11} {state} {up:>7}  {pid:<9} {detail}".rstrip(), width)
             if svc["duplicate"] and one["alive"]:
-                flag = f"DUPLICATE ({len(svc['instances'])} instances: {instance})"
-                line += "  " + (f"\x1b[1;31m{flag}\x1b[0m" if color else flag)
+                flag = f"DUPLICATE ({len(svc['instances'])}: {instance})"
+                line = _cut(line, width - len(flag) - 2) + "  "
+                line += f"\x1b[1;31m{flag}\x1b[0m" if color else flag
             lines.append(line)
-    lines.append("")
+    name_w = max(22, min(40, width - 57))
     lines.append(
-        f"  {'TOPIC':<26} {'TYPE':<20} {'RATE':>8} {'AGE':>8} {'COUNT':>8}"
-        f" {'BAD':>5} {'REJ':>5} {'DROP':>5}"
+        f"  {'TOPIC':<{name_w}} {'TYPE':<15} {'RATE':>7} {'AGE':>7} {'COUNT':>7}"
+        f" {'BAD':>4} {'REJ':>4} {'DROP':>4}"
     )
-    if not snapshot["topics"]:
-        lines.append("  (no messages yet)")
+    footer = "  BAD: not the topic's type, on the wire; REJ/DROP: by its subscribers"
+    rows = []
+    quiet = []
     for name, t in snapshot["topics"].items():
+        if not t["count"] and not t["rejected"] and not t["dropped"]:
+            quiet.append(name)
         age = f"{t['age_s']:.2f}s" if t["age_s"] is not None else "-"
-        lines.append(
-            f"  {name:<26} {t['type'].removeprefix('telesocial.'):<20} {t['rate_hz']:>6.1f}Hz "
-            f"{age:>8} {t['count']:>8} {t['bad']:>5} {t['rejected']:>5} {t['dropped']:>5}"
+        kind = _cut(t["type"].removeprefix("telesocial.") or "?", 15)
+        rows.append(
+            f"  {_cut(name, name_w):<{name_w}} {kind:<15} {t['rate_hz']:>5.1f}Hz {age:>7} "
+            f"{t['count']:>7} {t['bad']:>4} {t['rejected']:>4} {t['dropped']:>4}"
         )
-    lines.append("")
-    lines.append(
-        "  BAD: seen on the wire not matching the topic's type; REJ/DROP: rejected by, or"
-        " dropped from the full queues of, the services subscribed (summed)"
-    )
+    if not rows:
+        rows = ["  (no messages yet)"]
+    if height is not None:
+        room = height - len(lines) - 1  # the footer
+        if len(rows) > room:
+            # Fold the topics nothing was heard on into one line, then cut the rest.
+            names = list(snapshot["topics"])
+            rows = [r for r, n in zip(rows, names, strict=True) if n not in quiet]
+            if quiet:
+                rows.append(_cut(f"  silent: {', '.join(quiet)}", width))
+        if len(rows) > room:
+            hidden = len(rows) - room + 1
+            rows = rows[: room - 1] + [f"  … {hidden} more (a taller terminal, or top --json)"]
+    lines += rows
+    lines.append(footer)
     return "\n".join(lines)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import pytest
 import zenoh
 
 from schemas import MESSAGE_TYPES, Header, Twist, encode
+from schemas.topics import TOPICS
 from telesocial.monitor import TopModel, render_top
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
@@ -160,6 +162,84 @@ def test_echo_prints_decoded_messages_and_reports_rejections(router: str) -> Non
     key, body = lines[0].split(" ", 1)
     assert key == "pilot/cmd_vel" and json.loads(body)["v"] == 0.25
     assert "REJECTED pilot/cmd_vel" in err
+
+
+def _crowded_model() -> TopModel:
+    """Seven services, every table topic, a recorder on `**`: a full stack's top."""
+    model = TopModel("r", clock=lambda: 100.0)
+    for name in ("perception", "policy", "recorder", "router", "safety", "sim", "console"):
+        model.on_alive(name, f"pc:{len(name)}", True)
+        stats = {"pid": len(name), "instance": f"pc:{len(name)}", "uptime": 3725.0 + len(name)}
+        stats["loops"] = {"control": {"ticks": 123456, "overruns": 3}}
+        if name == "recorder":
+            stats["subscriptions"] = {"**": {"rejected": 1, "dropped": 4}}
+        if name == "safety":  # subscribed to every topic: the silent ones get rows too
+            stats["subscriptions"] = {k: {"rejected": 0, "dropped": 0} for k in TOPICS}
+        model.on_node_stats(name, stats)
+    for i, key in enumerate(TOPICS):
+        if i % 3:  # a third of the topics silent
+            model.on_sample(f"r/{key}", b"{}", received=99.5)
+    return model
+
+
+def test_top_fits_an_80_by_24_terminal_and_shows_uptimes() -> None:
+    snap = _crowded_model().snapshot()
+    assert "**" not in snap["topics"]  # a wildcard subscription is not a topic row
+    text = render_top(snap, width=80, height=23)
+    lines = text.splitlines()
+    assert len(lines) <= 23 and max(len(line) for line in lines) <= 80, text
+    assert lines[0].startswith("telesocial top")  # the header stays on screen
+    assert "1h02m" in text  # the service's own uptime (3725 s + a little), not top's
+    assert "** rej 1 drop 4" in text  # the recorder's wildcard counts, on its line
+    assert "silent:" in text  # topics with no messages folded into one line
+    wide = render_top(snap, width=120).splitlines()
+    assert max(len(line) for line in wide) <= 120 and len(wide) > len(lines)
+
+
+def test_top_in_a_pseudo_terminal_of_80_by_24(router: str) -> None:
+    """The live screen in a real pseudo-terminal: every frame within 80 x 24."""
+    import fcntl
+    import pty
+    import re
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    relay = _start_relay(router)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "telesocial.cli", "top", "--connect", router]
+        + ["--robot", "testbot", "--interval", "0.5"],
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
+    os.close(slave)
+    out = b""
+    try:
+        deadline = time.monotonic() + 20 * LOADED
+        while time.monotonic() < deadline and out.count(b"\x1b[2J") < 4:
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                try:
+                    out += os.read(master, 65536)
+                except OSError:
+                    break
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=10)
+        relay.terminate()
+        relay.wait(timeout=10)
+        os.close(master)
+    frames = out.decode(errors="replace").split("\x1b[H\x1b[2J")[1:]
+    assert len(frames) >= 3, out[-500:]
+    plain = re.compile(r"\x1b\[[0-9;]*m")
+    for frame in frames[:-1]:  # the last may be cut by the stop
+        lines = plain.sub("", frame).replace("\r", "").rstrip("\n").split("\n")
+        assert len(lines) <= 24 and max(len(line) for line in lines) <= 80, frame
+        assert lines[0].startswith("telesocial top")
 
 
 def test_bad_inputs_get_one_line_errors_and_the_subcommands_usage(tmp_path: Path) -> None:
