@@ -1,4 +1,4 @@
-"""Top-down video of a recording: `telesocial render F.mcap --out F.mp4|F.gif`.
+"""Top-down video of a recording: `telesocial render F.mcap --out F.mp4|F.webm|F.gif`.
 
 One picture per `sim/truth` frame (a recording without truth has no robot pose
 to place anything with, so it cannot be rendered): the room, people coloured by
@@ -18,10 +18,12 @@ clock does across episodes.
 The room's size and its clutter come from SimTruth (`--room W D` overrides the
 size); the view grows to show anyone standing outside the walls.
 
-MP4 goes through cv2.VideoWriter ('mp4v'); GIF through Pillow with one fixed
-palette, so colours do not flicker from frame to frame. A GIF keeps its frames
-(palette images, compressed as differences) in memory until the end: fine for
-minutes, use MP4 for long recordings.
+Video is VP8 in WebM or VP9 in MP4, which browsers play, through cv2.VideoWriter;
+GIF through Pillow with one fixed palette, so colours do not flicker from frame
+to frame. A GIF keeps its frames (palette images, compressed as differences) in
+memory until the end: fine for minutes, use video for long recordings. The text
+panel has a band of its own above the room and the legend one below it, so
+neither covers the scene; the camera's wedge stops at the walls.
 """
 
 from __future__ import annotations
@@ -92,6 +94,50 @@ PERSON_RADIUS = 0.25  # m: SimTruth does not carry radii; the Person default
 ROBOT_RADIUS = RobotState(0.0, 0.0, 0.0).radius
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _EPS = 1e-6  # s: a message stamped "at" the truth stamp, after a JSON round trip
+HEADER_LINES = 6  # the text panel: time, base and pilot commands, wizard, event, collision
+LINE_PX = 17
+HEADER_PX = HEADER_LINES * LINE_PX + 6
+LEGEND_PX = 44  # two rows: who is who, and what each mark is
+
+
+def _legend(img: np.ndarray, top: int) -> None:
+    """Roles, then every mark the frame draws, in the band below the room."""
+    size = 0.36
+    row1 = [(role, "dot", colour) for role, colour in ROLE_COLOURS.items()] + [
+        ("robot", "dot", ROBOT_COLOUR)
+    ]
+    row2 = [
+        ("laser", "cross", LASER),
+        ("RGB-D", "small", RGBD),
+        ("track (bold: target)", "ring", TRACK),
+        ("expert goal", "goal", GOAL),
+        ("o-space", "dot", OSPACE),
+        ("camera", "dot", FOV),
+        ("base cmd", "line", BASE_CMD),
+        ("pilot cmd", "line", PILOT_CMD),
+    ]
+    for row, entries in enumerate((row1, row2)):
+        x, y = 6, top + 16 + row * 20
+        for label, mark, colour in entries:
+            (w, h), _ = cv2.getTextSize(label, _FONT, size, 1)
+            if x + w + 18 > img.shape[1]:
+                break  # a narrow render: the rest would not fit
+            centre = (x + 5, y - h // 2)
+            if mark == "dot":
+                cv2.circle(img, centre, 5, colour, -1, cv2.LINE_AA)
+            elif mark == "small":
+                cv2.circle(img, centre, 3, colour, -1, cv2.LINE_AA)
+            elif mark == "ring":
+                cv2.circle(img, centre, 5, colour, 2, cv2.LINE_AA)
+            elif mark == "cross":
+                cv2.drawMarker(img, centre, colour, cv2.MARKER_TILTED_CROSS, 9, 2, cv2.LINE_AA)
+            elif mark == "goal":
+                cv2.circle(img, centre, 5, colour, 2, cv2.LINE_AA)
+                cv2.line(img, centre, (centre[0] + 7, centre[1]), colour, 2, cv2.LINE_AA)
+            else:
+                cv2.line(img, (x, centre[1]), (x + 10, centre[1]), colour, 3, cv2.LINE_AA)
+            cv2.putText(img, label, (x + 13, y), _FONT, size, TEXT, 1, cv2.LINE_AA)
+            x += w + 24
 
 
 @dataclass(frozen=True)
@@ -126,17 +172,30 @@ class View:
     width: int
     height: int
     margin: int
+    #: Bands above and below the square scene: the text panel and the legend, so that
+    #: neither covers any of the room.
+    top: int = 0
+    bottom: int = 0
 
     @classmethod
-    def fit(cls, size: int, bounds: tuple[float, float, float, float], margin: int = 12) -> View:
+    def fit(
+        cls,
+        size: int,
+        bounds: tuple[float, float, float, float],
+        margin: int = 12,
+        top: int = 0,
+        bottom: int = 0,
+    ) -> View:
         x0, y0, x1, y1 = bounds
         span = max(x1 - x0, y1 - y0, 1e-3)
-        return cls(x0, y0, (size - 2 * margin) / span, size, size, margin)
+        return cls(
+            x0, y0, (size - 2 * margin) / span, size, size + top + bottom, margin, top, bottom
+        )
 
     def px(self, x: float, y: float) -> tuple[int, int]:
         """The pixel (column, row) of a world point."""
         u = self.margin + (x - self.x0) * self.scale
-        v = self.height - self.margin - (y - self.y0) * self.scale
+        v = self.height - self.bottom - self.margin - (y - self.y0) * self.scale
         return round(u), round(v)
 
     def length(self, metres: float) -> int:
@@ -249,7 +308,11 @@ class Painter:
         base = np.full((view.height, view.width, 3), OUTSIDE, dtype=np.uint8)
         w, d = room
         cv2.rectangle(base, view.px(0, d), view.px(w, 0), FLOOR, -1)
+        inside = np.zeros((view.height, view.width), dtype=np.uint8)
+        cv2.rectangle(inside, view.px(0, d), view.px(w, 0), 255, -1)
+        self.inside = inside > 0
         cv2.rectangle(base, view.px(0, d), view.px(w, 0), WALL, 2, cv2.LINE_AA)
+        _legend(base, view.height - view.bottom)
         for leg in clutter:  # static: furniture legs, the laser's false positives
             x, y = view.px(leg.x, leg.y)
             cv2.rectangle(base, (x - 3, y - 3), (x + 3, y + 3), WALL, -1)
@@ -335,9 +398,10 @@ class Painter:
         # OpenCV angles run clockwise in the image (rows grow downwards).
         heading = -math.degrees(robot.theta)
         axes = (view.length(opt.fov_range), view.length(opt.fov_range))
-        cv2.ellipse(
-            layer, view.px(robot.x, robot.y), axes, heading, -half, half, FOV, -1, cv2.LINE_AA
-        )
+        # The camera sees no further than the walls: the wedge is cut at the room.
+        wedge = np.zeros(img.shape[:2], dtype=np.uint8)
+        cv2.ellipse(wedge, view.px(robot.x, robot.y), axes, heading, -half, half, 255, -1)
+        layer[(wedge > 0) & self.inside] = FOV
         groups: dict[int, list[tuple[float, float]]] = {}
         for p in truth.people:
             if p.group is not None:
@@ -414,21 +478,11 @@ class Painter:
             lines.append((f"event: {text}"[:70], TEXT))
         if truth.collision:
             lines.append(("COLLISION", COLLISION))
+        # In the band above the room, which nothing of the scene is drawn in.
         y = 16
-        for text, colour in lines:
-            (w, h), _ = cv2.getTextSize(text, _FONT, 0.42, 1)
-            cv2.rectangle(img, (4, y - h - 3), (10 + w, y + 4), FLOOR, -1)
+        for text, colour in lines[:HEADER_LINES]:
             cv2.putText(img, text, (7, y), _FONT, 0.42, colour, 1, cv2.LINE_AA)
-            y += h + 8
-        # A role legend along the bottom edge.
-        x = 6
-        bottom = img.shape[0] - 6
-        for role, colour in ROLE_COLOURS.items():
-            (w, h), _ = cv2.getTextSize(role, _FONT, 0.38, 1)
-            cv2.rectangle(img, (x - 2, bottom - h - 4), (x + 14 + w, bottom + 3), FLOOR, -1)
-            cv2.circle(img, (x + 4, bottom - h // 2), 4, colour, -1, cv2.LINE_AA)
-            cv2.putText(img, role, (x + 11, bottom), _FONT, 0.38, TEXT, 1, cv2.LINE_AA)
-            x += w + 22
+            y += LINE_PX
 
 
 # -- writers --------------------------------------------------------------
@@ -484,10 +538,17 @@ def _write_gif(out: Path, frames: Iterator[np.ndarray], fps: float) -> int:
     return count
 
 
-def _write_mp4(out: Path, frames: Iterator[np.ndarray], fps: float, size: tuple[int, int]) -> int:
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+#: Codecs browsers play: VP8 in WebM (every browser; about 4x faster to encode than
+#: VP9 here), VP9 in MP4 (`vp09`; Chrome, Firefox, Edge). H.264 would need an encoder
+#: the pip OpenCV builds do not ship, and their `mp4v` (MPEG-4 Part 2) no browser plays.
+VIDEO_CODECS = {".webm": "VP80", ".mp4": "vp09"}
+
+
+def _write_video(out: Path, frames: Iterator[np.ndarray], fps: float, size: tuple[int, int]) -> int:
+    fourcc = VIDEO_CODECS[out.suffix.lower()]
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*fourcc), fps, size)
     if not writer.isOpened():
-        raise OSError(f"cannot open a video writer for {out} (mp4v)")
+        raise OSError(f"cannot open a {fourcc} video writer for {out}; try .gif")
     count = 0
     try:
         for frame in frames:
@@ -507,7 +568,7 @@ def render(
     options: RenderOptions | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> RenderSummary:
-    """Render a recording to `out` (.mp4 or .gif); `progress(done, total)` per frame.
+    """Render a recording to `out` (.mp4, .webm or .gif); `progress(done, total)` per frame.
 
     ValueError when there is nothing to draw (no truth, or not that episode)
     or the output format is unknown.
@@ -515,8 +576,8 @@ def render(
     opt = options or RenderOptions()
     out = Path(out)
     kind = out.suffix.lower()
-    if kind not in (".mp4", ".gif"):
-        raise ValueError(f"output {out} must end in .mp4 or .gif")
+    if kind not in (*VIDEO_CODECS, ".gif"):
+        raise ValueError(f"output {out} must end in .mp4, .webm or .gif")
     if opt.fps <= 0 or opt.size < 64:
         raise ValueError("fps must be > 0 and size >= 64 pixels")
     started = time.monotonic()
@@ -530,7 +591,7 @@ def render(
         raise ValueError(f"{source} has no episode {opt.episode} (episodes: {_ranges(known)})")
     size = opt.size + (opt.size % 2)  # codecs want even sizes
     room = opt.room or (truths[0].width, truths[0].depth)
-    view = View.fit(size, _bounds(truths, room))
+    view = View.fit(size, _bounds(truths, room), top=HEADER_PX, bottom=LEGEND_PX)
     painter = Painter(view, opt, room, truths[0].clutter)
     lines = {topic: _Timeline(messages) for topic, messages in by_topic.items()}
     truth_line = lines["sim/truth"]
@@ -567,7 +628,7 @@ def render(
     if kind == ".gif":
         count = _write_gif(out, frames(), opt.fps)
     else:
-        count = _write_mp4(out, frames(), opt.fps, (view.width, view.height))
+        count = _write_video(out, frames(), opt.fps, (view.width, view.height))
     summary = RenderSummary(
         out=out,
         frames=count,
@@ -586,7 +647,9 @@ def render(
 
 def add_render_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="the MCAP recording")
-    parser.add_argument("--out", required=True, help="output video, .mp4 or .gif")
+    parser.add_argument(
+        "--out", required=True, help="output: .webm (VP8, fastest), .mp4 (VP9) or .gif"
+    )
     parser.add_argument("--episode", type=int, default=None, help="only this episode")
     parser.add_argument("--fps", type=float, default=10.0, help="frames per second")
     parser.add_argument("--size", type=int, default=600, help="frame width and height, pixels")

@@ -11,6 +11,8 @@ import pytest
 from PIL import Image
 
 from evaluation.render import (
+    HEADER_PX,
+    LEGEND_PX,
     ROBOT_COLOUR,
     ROBOT_RADIUS,
     RenderOptions,
@@ -104,19 +106,33 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_mp4_has_one_frame_per_truth_message(recording: Path, tmp_path: Path) -> None:
-    out = tmp_path / "trial.mp4"
+BANDS = HEADER_PX + LEGEND_PX  # the text panel above the room, the legend below
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".webm"])
+def test_video_is_vp9_with_one_frame_per_truth_message(
+    recording: Path, tmp_path: Path, suffix: str
+) -> None:
+    """VP8 / VP9 (which browsers play), not MPEG-4 Part 2 ('mp4v', which none does)."""
+    out = tmp_path / f"trial{suffix}"
     summary = render(recording, out, RenderOptions(size=300))
     assert summary.frames == 2 * FRAMES
     assert summary.episodes == [0, 1]
     capture = cv2.VideoCapture(str(out))
     try:
         assert capture.isOpened()
-        assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 2 * FRAMES
-        ok, frame = capture.read()
-        assert ok and frame.shape == (300, 300, 3)
-        # Non-trivial: a picture, not a blank.
-        assert frame.std() > 10
+        fourcc = int(capture.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode()
+        assert fourcc.upper() in ({".webm": "VP80", ".mp4": "VP90"}[suffix], "VP09"), fourcc
+        frames = 0
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            if frames == 0:
+                assert frame.shape == (300 + BANDS, 300, 3)
+                assert frame.std() > 10  # a picture, not a blank
+            frames += 1
+        assert frames == 2 * FRAMES
     finally:
         capture.release()
 
@@ -130,7 +146,7 @@ def test_gif_of_one_episode(recording: Path, tmp_path: Path) -> None:
         assert gif.n_frames == FRAMES
         assert gif.info["duration"] == 200
         first = np.asarray(gif.convert("RGB"))
-        assert first.shape == (200, 200, 3) and first.std() > 10
+        assert first.shape == (200 + BANDS, 200, 3) and first.std() > 10
 
 
 def test_png_dump_shows_the_robot_where_it_is(recording: Path, tmp_path: Path) -> None:
@@ -179,7 +195,7 @@ def test_missing_topics_and_errors(tmp_path: Path) -> None:
     assert render(path, tmp_path / "a.mp4").frames == 3
     with pytest.raises(ValueError, match="episode 4"):
         render(path, tmp_path / "b.mp4", RenderOptions(episode=4))
-    with pytest.raises(ValueError, match=r"\.mp4 or \.gif"):
+    with pytest.raises(ValueError, match=r"\.mp4, \.webm or \.gif"):
         render(path, tmp_path / "c.avi")
     empty = tmp_path / "empty.mcap"
     with McapWriter(empty) as writer:
@@ -201,3 +217,34 @@ def test_cli_render(recording: Path, tmp_path: Path, capsys: pytest.CaptureFixtu
     assert f"{FRAMES}/{FRAMES} frames" in captured.err
     assert main(["render", str(recording), "--out", str(out), "--episode", "9"]) == 1
     assert "no episode 9" in capsys.readouterr().err
+
+
+def test_the_camera_wedge_stops_at_the_walls_and_text_stays_off_the_room(tmp_path: Path) -> None:
+    """The robot 0.6 m from the west wall, facing it: beyond the wall, no wedge; and the
+    text panel and the legend are bands of their own, not drawn over the room."""
+    from evaluation.render import FOV, OUTSIDE
+
+    path = tmp_path / "wall.mcap"
+    with McapWriter(path) as writer:
+        truth = SimTruth(
+            header=Header(stamp=0.0, frame="world"),
+            task="group",
+            robot=Pose(x=0.6, y=5.0, theta=math.pi),
+            people=[PersonTruth(id=1, x=3.0, y=5.0, role="target")],
+            target_id=1,
+        )
+        writer.write("sim/truth", truth)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    render(path, tmp_path / "w.gif", RenderOptions(size=400, frames_dir=frames))
+    image = cv2.imread(str(frames / "frame_000000.png"))
+    assert image.shape == (400 + BANDS, 400, 3)
+    # Left of the west wall (x < 0, the margin band): the plain outside colour only.
+    outside = image[HEADER_PX + 40 : HEADER_PX + 360, 0:8].reshape(-1, 3)
+    assert (outside == np.array(OUTSIDE)).all(axis=1).mean() > 0.99
+    # Inside the room, in front of the robot: the blended wedge is there.
+    u, v = 14 + 10, HEADER_PX + 200  # just inside the wall, level with the robot
+    assert not (image[v, u] == np.array(OUTSIDE)).all()
+    # No wedge colour in the text band above the room.
+    band = image[:HEADER_PX].reshape(-1, 3)
+    assert not (np.abs(band.astype(int) - np.array(FOV)).sum(axis=1) < 30).any()
