@@ -461,12 +461,20 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Closed-loop quality of the expert pilot.")
-    parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--task", choices=[*TASKS, "all"], default="all")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per task (50)")
+    parser.add_argument(
+        "--task", choices=[*TASKS, "all"], default="all", help="which task's expert (all)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="run seed of the episodes (0)")
     parser.add_argument("--json", type=Path, help="write the full report here")
     parser.add_argument("--md", type=Path, help="write the summary table here")
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="PilotConfig")
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PilotConfig overrides, e.g. reaction_delay_max=0.4 (services/sim/expert/config.py)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no per-episode progress")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)

@@ -127,12 +127,22 @@ def text(tasks: Sequence[Task], pooled: dict[str, Any], episodes: int) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", choices=[*TASKS, "all"], default="follow")
-    parser.add_argument("--seeds", default="0-63", help="N-M, N, or a list of both")
-    parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument(
+        "--task", choices=[*TASKS, "all"], default="follow", help="which task's expert (follow)"
+    )
+    parser.add_argument("--seeds", default="0-63", help="N-M, N, or a list of both (0-63)")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per seed (50)")
+    parser.add_argument(
+        "--jobs", type=int, default=os.cpu_count() or 1, help="processes (every core)"
+    )
     parser.add_argument("--json", type=Path, help="write the pooled and per-seed reports here")
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="PilotConfig")
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PilotConfig overrides, e.g. reaction_delay_max=0.4 (services/sim/expert/config.py)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     try:
@@ -157,6 +167,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(text(tasks, pooled, args.episodes))
     verdict = "PASS" if passed else "FAIL"
     print(f"\n{verdict}: {len(seeds)} seeds x {args.episodes} episodes ({wall} s)")
+    if not passed and "follow" in tasks:
+        # The strict check fails a whole seed for one episode: say what is known.
+        print(
+            "  (known: the follow expert leaves sensor range for more than 2 s in about 1 "
+            "episode in 800 (16 of 12800 over seeds 0-255 at 88c580d, "
+            "results/sim/follow_out_of_range.md); a FAIL from that alone is the known rate, "
+            "a higher count is news)"
+        )
     if args.json:
         from telesocial.provenance import command_line, made
 

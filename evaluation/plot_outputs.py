@@ -113,7 +113,9 @@ def plot(
     n = len(demonstrated)
     pick = np.sort(rng.choice(n, size=min(n, max_points), replace=False)) if n else np.arange(0)
     cols = len(predicted)
-    fig, axes = plt.subplots(1, cols, figsize=(3.4 * cols, 3.6), sharex=True, sharey=True)
+    # Wide enough for the title even with one panel (it was cut on both sides).
+    width = max(3.4 * cols, 0.075 * len(title) + 1.0)
+    fig, axes = plt.subplots(1, cols, figsize=(width, 3.6), sharex=True, sharey=True)
     axes = np.atleast_1d(axes)
     for ax, (name, pred) in zip(axes, predicted.items(), strict=True):
         mse = float(np.mean((pred - demonstrated) ** 2)) if n else float("nan")

@@ -55,6 +55,17 @@ if TYPE_CHECKING:  # numpy, the simulator and the trackers load when scoring, no
     from services.perception.common import PeopleTracker
     from services.sim.sensors import SensorConfig
 
+SCORED_AGAINST = (
+    "Scored against: every person a sensor could see at each step (in the laser's range "
+    "and not hidden behind nearer people, or likewise in the RGB-D camera's view), as the "
+    "recording's sensor models say; a track of anyone else is a false positive."
+)
+GROUND_TRUTH_NOTE = (
+    "These tracks are ground-truth perception's: everyone within 8 m, occluded people "
+    "included, so it scores false positives for the people no sensor could see (its MOTA "
+    "is below 1 by design; --perception tracker,naive scores the trackers on the same file)."
+)
+
 #: A track and a person further apart than this (m) cannot match.
 GATE = 1.0
 #: Unique ids across episodes: episode * ID_STRIDE + id.
@@ -349,7 +360,10 @@ def evaluate(recording: Recording, perceptions: Sequence[str]) -> list[Score]:
     for name in perceptions:
         if name == "recorded":
             tracks: list[Tracks | None] = [t.tracks for t in ticks]
-            label = f"recorded ({recording.metadata.get('perception', '?')})"
+            # A lockstep file says which perception made its tracks; a live one does not
+            # (they are the perception service's).
+            made_by = recording.metadata.get("perception") or "the perception service"
+            label = f"recorded ({made_by})"
         else:
             tracks = replay(ticks, make_tracker(name))
             label = name
@@ -442,6 +456,9 @@ def eval_tracking_main(ns: argparse.Namespace) -> int:
         return 2
     scores = evaluate(recording, names)
     print(table(scores, str(ns.recording)))
+    print(f"\n{SCORED_AGAINST}")
+    if recording.metadata.get("perception") == "ground_truth" and "recorded" in names:
+        print(GROUND_TRUTH_NOTE)
     print(f"\n{ns.recording}: {rejections_line(recording.rejected)}\n")
     result = {
         "recording": str(ns.recording),

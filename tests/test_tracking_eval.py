@@ -147,6 +147,17 @@ def _cli(*argv: str) -> int:
     return eval_tracking_main(parser.parse_args(list(argv)))
 
 
+def test_ground_truth_tracks_say_why_they_score_false_positives(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "gt.mcap"
+    collect("group", 100, 2, path, progress=False, perception="ground_truth")
+    assert _cli(str(path), "--perception", "recorded") == 0
+    printed = capsys.readouterr().out
+    assert "recorded (ground_truth)" in printed
+    assert "occluded people included" in printed
+
+
 def test_cli_scores_a_real_recording_side_by_side(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -156,6 +167,8 @@ def test_cli_scores_a_real_recording_side_by_side(
     assert _cli(str(path), "--perception", "recorded,naive,tracker", "--json", str(out_json)) == 0
     printed = capsys.readouterr().out
     assert "| MOTA |" in printed and "recorded (tracker)" in printed
+    assert "Scored against: every person a sensor could see" in printed  # says what truth is
+    assert "ground-truth perception" not in printed  # that note is for ground-truth tracks
     data = json.loads(out_json.read_text())
     recorded, naive, replayed = data["scores"]
     assert recorded["name"] == "recorded (tracker)"
