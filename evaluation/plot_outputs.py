@@ -103,7 +103,8 @@ def plot(
     *,
     max_points: int = 4000,
     seed: int = 0,
-) -> None:
+) -> dict[str, bool]:
+    """Draw the figure into `out`; returns whether the title fits inside it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -126,11 +127,13 @@ def plot(
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("ω (rad/s)")
     axes[0].legend(loc="lower left", fontsize=7, markerscale=3)
-    fig.suptitle(title, fontsize=10)
+    suptitle = fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=130)
+    box = suptitle.get_window_extent(fig.canvas.get_renderer())
     plt.close(fig)
+    return {"title_inside": bool(box.x0 >= 0 and box.x1 <= fig.bbox.width)}
 
 
 def add_plot_outputs_args(parser: argparse.ArgumentParser) -> None:
