@@ -1,6 +1,6 @@
 """Every message type that travels on telesocial's Zenoh topics.
 
-Frames and units (DESIGN.md): robot frame x forward, y left; angles in radians,
+Frames and units (docs/DESIGN.md): robot frame x forward, y left; angles in radians,
 counter-clockwise, 0 = straight ahead; metres, seconds, m/s, rad/s.
 
 Structs are strict: unknown fields are an error, numbers that must be finite are

@@ -57,7 +57,7 @@ COMMAND = Qos(priority="real_time", express=True, block_when_congested=True)
 CONTROL = Qos(priority="interactive_high", express=True)
 SENSOR = Qos(priority="data")
 STATUS = Qos(priority="background")
-#: The QoS classes by the name DESIGN.md's topic table gives them.
+#: The QoS classes by the name docs/DESIGN.md's topic table gives them.
 QOS_CLASSES: dict[str, Qos] = {
     "command": COMMAND,
     "control": CONTROL,

@@ -52,7 +52,7 @@ DESIGN_QUERYABLES = {"policy/control", "recorder/control", "safety/control", "si
 COMMAND_PATTERNS = ("robot/*/cmd_vel", "robot/safety/estop")
 
 #: The repository's own copy: the design a user of the repo reads, checked on every clone.
-DESIGN_MD = Path(__file__).resolve().parents[1] / "DESIGN.md"
+DESIGN_MD = Path(__file__).resolve().parents[1] / "docs" / "DESIGN.md"
 ROW = re.compile(
     r"^\| `(?P<key>[^`]+)` \| (?P<type>\w+) \| (?P<kind>\w+) \| (?P<qos>\w+) \| (?P<rate>[^|]+) \|",
     flags=re.MULTILINE,

@@ -6,7 +6,7 @@ models, the expert pilot and the lockstep runner. It knows nothing of Zenoh;
 
 Frames: the world frame has its origin in a room corner, x along the room's
 width, y along its depth, angles counter-clockwise from +x. The robot frame is
-x forward, y left (DESIGN.md).
+x forward, y left (docs/DESIGN.md).
 """
 
 from __future__ import annotations
