@@ -51,27 +51,33 @@ def test_source_revision_is_empty_outside_a_checkout(tmp_path: Path) -> None:
 
 
 def test_every_shipped_artifact_names_the_commands_that_made_it() -> None:
-    """models/: each manifest records its `telesocial train` command, the source revision,
-    and, per dataset file, the `telesocial collect` command and its hash; all trained on
-    tracks the tracker produced, as the paper's were."""
+    """models/: each manifest records the command that made it (`telesocial train`, or a
+    correction round of `telesocial dagger`), the source revision, and, per dataset file,
+    the `telesocial collect` command (or the dagger run whose rollout it is) and its hash;
+    all on tracks the tracker produced, as the paper's were."""
     models = Path(__file__).resolve().parent.parent / "models"
     manifests = sorted(models.glob("*/manifest.json"))
-    assert len(manifests) == 8
+    assert len(manifests) >= 8
     for path in manifests:
         manifest = json.loads(path.read_text())
         words = shlex.split(manifest["command"])
-        assert words[:2] == ["telesocial", "train"], path
-        assert words[words.index("--policy") + 1] == manifest["policy"], path
+        assert words[:2] in (["telesocial", "train"], ["telesocial", "dagger"]), path
+        policy = words[words.index("--policy") + 1]
+        assert policy.partition("@")[0] == manifest["policy"], path
         assert words[words.index("--task") + 1] == manifest["task"], path
         # Made from committed code: a revision, and not an edited tree.
         assert manifest["source_revision"] and "dirty" not in manifest["source_revision"], path
         for recorded in manifest["dataset"]["files"]:
-            collect = shlex.split(recorded["command"])
-            assert collect[:2] == ["telesocial", "collect"], path
-            assert collect[collect.index("--perception") + 1] == "tracker" == recorded["perception"]
+            made = shlex.split(recorded["command"])
+            assert made[:2] in (["telesocial", "collect"], ["telesocial", "dagger"]), path
+            if made[1] == "collect":
+                assert made[made.index("--perception") + 1] == "tracker"
+            assert recorded["perception"] == "tracker", path
             assert len(recorded["sha256"]) == 64, path
             assert recorded["source_revision"] and "dirty" not in recorded["source_revision"]
         assert len(manifest["dataset"]["hash"]) == 64
+    bc = [m for m in manifests if "dagger" not in m.parent.name]
+    assert len(bc) == 8  # the behaviour-cloned eight of Table I
 
 
 def test_a_changed_results_file_does_not_make_the_tree_dirty(tmp_path: Path) -> None:
