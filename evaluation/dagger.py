@@ -281,6 +281,7 @@ def markdown(task: str, document: dict[str, Any], record: dict[str, str]) -> str
             + " | ".join(format_stats(h["eval"]["metrics"][key]) for h in rounds)
             + " |"
         )
+    lines += ["", "The learning curve, per round with its CIs: `curve.png`."]
     return "\n".join(lines) + "\n"
 
 

@@ -226,6 +226,10 @@ def markdown(
             continue
         cells = [format_stats(summary[d]["metrics"][key]) for d in drivers]
         lines.append(f"| {key} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Every metric of every episode: `episodes.jsonl`; one box per driver: `boxplots.png`.",
+    ]
     flagged = [d for d in drivers if summary[d]["training_seed"]]
     if flagged:
         lines += [
