@@ -213,10 +213,15 @@ def scores(path: Path) -> dict[str, Any]:
     tracking = evaluate(recording, ["recorded"])[0].metrics
     truths = [t.truth for t in recording.ticks if t.truth is not None]
     counts: dict[str, int] = defaultdict(int)
-    for tick in recording.ticks:
-        if tick.truth is not None:
-            counts["truth"] += 1
-            counts["tracks"] += tick.tracks is not None
+    with_truth = [tick for tick in recording.ticks if tick.truth is not None]
+    # The last truth frame's tracks can be in flight when the stack stops (perception
+    # answers within the tick, the recorder closes at once): it is counted apart, so
+    # a frame missing anywhere before it still shows.
+    for tick in with_truth[:-1]:
+        counts["truth"] += 1
+        counts["tracks"] += tick.tracks is not None
+    if with_truth:
+        counts["last_frame_tracks"] = int(with_truth[-1].tracks is not None)
     return {
         "tracking": {k: tracking[k] for k in ("MOTA", "IDF1", "ID_switches", "target_accuracy")},
         "behaviour": behaviour(truths),
