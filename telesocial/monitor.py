@@ -96,6 +96,8 @@ class TopModel:
                 by_nodes = reported.get(name, {})
                 topics[name] = {
                     "type": TOPICS[name].type.schema_name if name in TOPICS else "",
+                    # The table's rate: a topic that is silent by design says so.
+                    "expected": TOPICS[name].rate if name in TOPICS else "",
                     "count": stats.count,
                     "rate_hz": round(stats.rate(now), 2),
                     "age_s": round(now - stats.last, 3) if stats.count else None,
@@ -220,12 +222,18 @@ def render_top(
     rows = []
     quiet = []
     for name, t in snapshot["topics"].items():
-        if not t["count"] and not t["rejected"] and not t["dropped"]:
-            quiet.append(name)
-        age = f"{t['age_s']:.2f}s" if t["age_s"] is not None else "-"
         kind = _cut(t["type"].removeprefix("telesocial.") or "?", 15)
+        head = f"  {_cut(name, name_w):<{name_w}} {kind:<15} "
+        expected = t.get("expected", "")
+        if not t["count"] and not t["rejected"] and not t["dropped"]:
+            # Nothing heard: say when this topic speaks (an e-stop only on an e-stop, the
+            # pilot's commands only while a pilot drives), not a bare 0 Hz.
+            quiet.append(f"{name} ({expected})" if expected else name)
+            rows.append(_cut(head + f"none yet; {expected or 'not in the topic table'}", width))
+            continue
+        age = f"{t['age_s']:.2f}s" if t["age_s"] is not None else "-"
         rows.append(
-            f"  {_cut(name, name_w):<{name_w}} {kind:<15} {t['rate_hz']:>5.1f}Hz {age:>7} "
+            head + f"{t['rate_hz']:>5.1f}Hz {age:>7} "
             f"{t['count']:>7} {t['bad']:>4} {t['rejected']:>4} {t['dropped']:>4}"
         )
     if not rows:
@@ -234,8 +242,7 @@ def render_top(
         room = height - len(lines) - 1  # the footer
         if len(rows) > room:
             # Fold the topics nothing was heard on into one line, then cut the rest.
-            names = list(snapshot["topics"])
-            rows = [r for r, n in zip(rows, names, strict=True) if n not in quiet]
+            rows = [r for r in rows if "none yet; " not in r]
             if quiet:
                 rows.append(_cut(f"  silent: {', '.join(quiet)}", width))
         if len(rows) > room:

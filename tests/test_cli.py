@@ -196,6 +196,18 @@ def test_top_fits_an_80_by_24_terminal_and_shows_uptimes() -> None:
     assert max(len(line) for line in wide) <= 120 and len(wide) > len(lines)
 
 
+def test_a_silent_topic_says_when_it_speaks() -> None:
+    """An e-stop that was never pressed, a pilot who is not driving: silent by design,
+    and the row says when the topic speaks instead of a bare 0 Hz."""
+    snap = _crowded_model().snapshot()
+    assert snap["topics"]["safety/estop"]["expected"] == "on event"
+    text = render_top(snap, width=80)
+    estop = next(line for line in text.splitlines() if "safety/estop" in line)
+    assert "none yet; on event" in estop and "Hz" not in estop
+    folded = render_top(snap, width=200, height=23)
+    assert "safety/estop (on event)" in folded
+
+
 def test_top_in_a_pseudo_terminal_of_80_by_24(router: str) -> None:
     """The live screen in a real pseudo-terminal: every frame within 80 x 24."""
     import fcntl
