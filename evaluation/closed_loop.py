@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -100,7 +99,6 @@ class EpisodeResult:
     metrics: dict[str, float]
     takeovers: int = 0
     labels: int = 0  # pilot/cmd_vel messages written (the data a correction round adds)
-    wall_seconds: float = 0.0
 
     def row(self) -> dict[str, Any]:
         return {
@@ -163,7 +161,6 @@ class EpisodeSim:
         self.ticks: list[Tick] = []
         self.label_count = 0
         self._sensed: Sensed | None = None
-        self._started = time.perf_counter()
         self.runner.start_episode()
 
     @property
@@ -212,7 +209,6 @@ class EpisodeSim:
             metrics=episode_metrics(self.task, self.ticks, self.dt),
             takeovers=0 if self.judge is None else self.judge.takeovers,
             labels=self.label_count,
-            wall_seconds=time.perf_counter() - self._started,
         )
 
 

@@ -52,6 +52,7 @@ from evaluation.closed_loop import (
     run_jobs,
 )
 from evaluation.trial import HEADLINE, TrialError, bootstrap_ci, format_stats, run_trial
+from services.sim.state import TASKS
 from telesocial.provenance import command_line, made, markdown_block, source_revision
 
 MODES = ("dagger", "intervention")
@@ -315,7 +316,7 @@ def curve(task: str, history: list[dict[str, Any]], path: Path, title: str) -> N
 
 
 def add_dagger_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", choices=("group", "follow", "approach"), required=True)
+    parser.add_argument("--task", choices=TASKS, required=True)
     parser.add_argument("--policy", required=True, help="NAME@ARTIFACT of round 0 (the BC model)")
     parser.add_argument(
         "--data", type=Path, nargs="+", required=True, help="the demonstrations it was trained on"

@@ -459,6 +459,17 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+def add_pilot_overrides(parser: argparse.ArgumentParser) -> None:
+    """`--set KEY=VALUE ...`: PilotConfig overrides (read with `parse_overrides`)."""
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PilotConfig overrides, e.g. reaction_delay_max=0.4 (services/sim/expert/config.py)",
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Closed-loop quality of the expert pilot.")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per task (50)")
@@ -468,13 +479,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="run seed of the episodes (0)")
     parser.add_argument("--json", type=Path, help="write the full report here")
     parser.add_argument("--md", type=Path, help="write the summary table here")
-    parser.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="PilotConfig overrides, e.g. reaction_delay_max=0.4 (services/sim/expert/config.py)",
-    )
+    add_pilot_overrides(parser)
     parser.add_argument("--quiet", action="store_true", help="no per-episode progress")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)

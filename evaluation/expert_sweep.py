@@ -27,6 +27,7 @@ from typing import Any
 
 from evaluation.expert_quality import (
     FOLLOW_MAX_OUT_OF_RANGE,
+    add_pilot_overrides,
     evaluate,
     parse_overrides,
 )
@@ -136,13 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--jobs", type=int, default=os.cpu_count() or 1, help="processes (every core)"
     )
     parser.add_argument("--json", type=Path, help="write the pooled and per-seed reports here")
-    parser.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="PilotConfig overrides, e.g. reaction_delay_max=0.4 (services/sim/expert/config.py)",
-    )
+    add_pilot_overrides(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     try:

@@ -175,26 +175,17 @@ class LockstepRunner:
 
     def emit(self, topic: str, message: Message) -> None:
         """Count `message` and write it, if there is a writer (also for a caller's own)."""
-        self._emit(topic, message)
-
-    def _emit(self, topic: str, message: Message) -> None:
         self.summary.messages[topic] += 1
         if self.writer is not None:
             self.writer.write(topic, message)
 
     def _event(self, kind: str, **data: str | int | float | bool) -> None:
-        self._emit(
+        self.emit(
             "trial/event", TrialEvent(header=Header(stamp=self.sim.now), kind=kind, data=data)
         )
 
     def start_episode(self) -> None:
         """Reset perception, safety and the policy for the sim's current episode, logged."""
-        self._start_episode()
-
-    def end_episode(self, truncated: bool) -> None:
-        self._end_episode(truncated)
-
-    def _start_episode(self) -> None:
         self.perception.reset()
         self.safety.reset()
         if self.policy is not None:
@@ -210,7 +201,7 @@ class LockstepRunner:
             driver=self.policy.name if self.policy else (self.driver or "pilot"),
         )
 
-    def _end_episode(self, truncated: bool) -> None:
+    def end_episode(self, truncated: bool) -> None:
         self._event(
             "episode_end",
             episode=self.sim.episode,
@@ -231,11 +222,11 @@ class LockstepRunner:
             ("sensors/rgbd", obs.rgbd),
             ("base/odom", obs.odom),
         ):
-            self._emit(topic, message)
+            self.emit(topic, message)
         pilot_cmd, selection = self.sim.pilot_act()
         if self.pilot_labels:
-            self._emit("pilot/cmd_vel", pilot_cmd)
-        self._emit("pilot/target", selection)
+            self.emit("pilot/cmd_vel", pilot_cmd)
+        self.emit("pilot/target", selection)
         action = self.sim.last_action
         tracks = self.perception.perceive(
             PerceptionInputs(
@@ -248,7 +239,7 @@ class LockstepRunner:
                 stamp=stamp,
             )
         )
-        self._emit("perception/tracks", tracks)
+        self.emit("perception/tracks", tracks)
         return Sensed(obs=obs, pilot=pilot_cmd, tracks=tracks)
 
     def policy_command(
@@ -263,13 +254,13 @@ class LockstepRunner:
             policy=name,
             artifact=artifact,
         )
-        self._emit("policy/cmd_vel", command)
+        self.emit("policy/cmd_vel", command)
         return command
 
     def actuate(self, sensed: Sensed, command: Twist) -> Twist:
         """Steps 5-6: safety limits `command`, the base executes it, the world advances."""
         base = self.safety.limit(command, sensed.tracks, sensed.obs.laser, sensed.stamp)
-        self._emit("base/cmd_vel", base)
+        self.emit("base/cmd_vel", base)
         action = self.sim.last_action
         if action is not None and action.wizard_action:
             self.summary.wizard_steps += 1
@@ -301,7 +292,7 @@ class LockstepRunner:
     ) -> RunSummary:
         """Run exactly `steps` ticks, episode after episode; the last may be cut short."""
         started = time.perf_counter()
-        self._start_episode()
+        self.start_episode()
         while True:
             self.step()
             if progress is not None and self.summary.steps % progress_every == 0:
@@ -309,12 +300,12 @@ class LockstepRunner:
                 self.summary.sim_seconds = self.summary.steps * self.sim.world.config.dt
                 progress(self.summary)
             if self.summary.steps >= steps:
-                self._end_episode(truncated=not self.sim.done)
+                self.end_episode(truncated=not self.sim.done)
                 break
             if self.sim.done:
-                self._end_episode(truncated=False)
+                self.end_episode(truncated=False)
                 self.sim.new_episode()
-                self._start_episode()
+                self.start_episode()
         self.summary.wall_seconds = time.perf_counter() - started
         self.summary.sim_seconds = self.summary.steps * self.sim.world.config.dt
         return self.summary

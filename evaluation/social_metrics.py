@@ -58,7 +58,14 @@ import numpy as np
 
 from schemas.messages import PersonTruth, SimTruth
 from services.sim.expert.geometry import estimate_ospace
-from services.sim.truth_view import gap, group_of_target, in_camera, target_of
+from services.sim.truth_view import (
+    REACH_DISTANCE,
+    RETURN_DISTANCE,
+    gap,
+    group_of_target,
+    in_camera,
+    target_of,
+)
 
 INTIMATE_GAP = 0.45
 PERSONAL_GAP = 1.2
@@ -71,7 +78,6 @@ STALL_V, STALL_OMEGA, STALL_GOAL = 0.02, 0.02, 0.5
 FOLLOW_BAND = (1.0, 2.0)
 FOLLOW_LOST = 3.0
 PAIR_MOVING = 0.2
-REACH_DISTANCE, RETURN_DISTANCE = 1.5, 0.4  # services/sim/scenarios/approach.py
 
 #: Limiter reasons that change a command: zones and limits, not the ordinary ramp
 #: (accel, decel, alpha) or the absence of a command.

@@ -42,11 +42,19 @@ from evaluation.closed_loop import (
     default_workers,
     run_jobs,
 )
+from services.sim.state import TASKS
 from telesocial.errors import TelesocialError
 from telesocial.provenance import command_line, made, markdown_block, source_revision
 
-TASKS = ("group", "follow", "approach")
-
+#: The metrics every task's summary table shows after its own.
+_COMMON = (
+    "target_in_camera",
+    "min_gap_m",
+    "intimate_s",
+    "collisions",
+    "alpha_mean",
+    "interventions",
+)
 #: The metrics a summary table shows first, per task (every metric is in the JSON).
 HEADLINE: dict[str, tuple[str, ...]] = {
     "group": (
@@ -56,12 +64,7 @@ HEADLINE: dict[str, tuple[str, ...]] = {
         "rho_error_m",
         "facing_error_deg",
         "settle_time_s",
-        "target_in_camera",
-        "min_gap_m",
-        "intimate_s",
-        "collisions",
-        "alpha_mean",
-        "interventions",
+        *_COMMON,
     ),
     "follow": (
         "social_score",
@@ -70,24 +73,14 @@ HEADLINE: dict[str, tuple[str, ...]] = {
         "in_band",
         "lost",
         "lateral_offset_m",
-        "target_in_camera",
-        "min_gap_m",
-        "intimate_s",
-        "collisions",
-        "alpha_mean",
-        "interventions",
+        *_COMMON,
     ),
     "approach": (
         "social_score",
         "goal_reached",
         "passed_between",
         "confederate_min_gap_m",
-        "target_in_camera",
-        "min_gap_m",
-        "intimate_s",
-        "collisions",
-        "alpha_mean",
-        "interventions",
+        *_COMMON,
     ),
 }
 BOXES: dict[str, tuple[str, ...]] = {

@@ -43,9 +43,7 @@ from evaluation.relevance.features import (
 from evaluation.relevance.labels import labels as make_labels
 from schemas.mcap_io import read_by_topic
 from schemas.messages import Feedback, SimTruth, TrialEvent
-from services.sim.truth_view import target_of
-
-REACH_DISTANCE = 1.5  # services/sim/scenarios/approach.py: the go leg ends this close
+from services.sim.truth_view import REACH_DISTANCE, target_of
 
 
 @dataclass

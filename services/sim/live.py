@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from schemas.messages import Clock, Header, Message, TrialEvent, Twist
+from schemas.messages import Clock, Header, Message, SimTruth, TrialEvent, Twist
 from services.sim.expert.takeover import Takeover, TakeoverJudge
 from services.sim.state import TASKS, Task
 from services.sim.stepper import SimConfig, SimStepper
@@ -239,7 +239,7 @@ class LiveSim:
             self._observed = True
             return out
 
-    def _pilot_drives(self, truth: Any, out: list[tuple[str, Message]]) -> bool:
+    def _pilot_drives(self, truth: SimTruth, out: list[tuple[str, Message]]) -> bool:
         """Whether the pilot's command goes out this tick (takeover mode: its rule)."""
         if not self.config.takeover:
             return self.config.pilot_commands

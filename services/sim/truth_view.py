@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 from schemas.messages import PersonTruth, SimTruth
+from services.sim.scenarios.approach import ApproachConfig
 from services.sim.sensors import RgbdConfig
 from services.sim.world import WorldConfig
 
@@ -21,6 +22,10 @@ FOV_DEG = _RGBD.fov_deg
 CAMERA_RANGE = (_RGBD.range_min, _RGBD.range_max)
 ROBOT_RADIUS = WorldConfig().robot.radius
 PERSON_RADIUS = WorldConfig().person_radius
+#: The approach scenario's legs: the go leg ends this close to the target, the return
+#: leg this close to the start.
+REACH_DISTANCE = ApproachConfig().reach_distance
+RETURN_DISTANCE = ApproachConfig().return_distance
 
 
 def in_camera(truth: SimTruth, x: float, y: float, fov_deg: float = FOV_DEG) -> bool:

@@ -27,12 +27,12 @@ delay or misses: what a validity check can predict).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from schemas.messages import Feedback, Header, SimTruth
-from services.sim.truth_view import gap, target_of
+from services.sim.truth_view import REACH_DISTANCE, gap, target_of
 
 RULES: tuple[str, ...] = ("too_close", "between", "too_fast", "facing_away", "jerky")
 
@@ -130,7 +130,6 @@ class _State:
     press_at: float | None = None
     release_at: float | None = None
     reason: str = ""
-    counts: dict[str, int] = field(default_factory=dict)
 
 
 class SimulatedVisitor:
@@ -146,7 +145,7 @@ class SimulatedVisitor:
 
     def reset(self) -> None:
         """A new execution: the robot starts its go leg again; the button is up."""
-        self.s = _State(counts=self.s.counts)
+        self.s = _State()
 
     def judge(self, truth: SimTruth) -> str:
         """The first rule the behaviour breaks now ("" if none)."""
@@ -154,7 +153,7 @@ class SimulatedVisitor:
         robot = truth.robot
         target = target_of(truth)
         if target is not None and not s.reached:
-            s.reached = math.hypot(target.x - robot.x, target.y - robot.y) <= 1.5
+            s.reached = math.hypot(target.x - robot.x, target.y - robot.y) <= REACH_DISTANCE
         alpha = 0.0 if s.omega is None else abs(truth.robot_omega - s.omega) / self.dt
         s.omega = truth.robot_omega
         gaps = [gap(truth, p) for p in truth.people]
@@ -207,7 +206,6 @@ class SimulatedVisitor:
         if s.press_at is not None and now >= s.press_at - 1e-9:
             s.press_at = None
             s.pressed = True
-            s.counts[s.reason] = s.counts.get(s.reason, 0) + 1
             out.append(self._message(now, True, s.reason))
         if s.pressed and s.release_at is not None and now >= s.release_at - 1e-9:
             s.pressed = False
