@@ -10,7 +10,9 @@ session) runs no cleanup code of its own:
 - Anywhere: the launcher holds the write end of a pipe whose read end every
   child inherits (`TELESOCIAL_LAUNCHER_FD`); the kernel closes the write end
   when the launcher dies however it dies, the read returns end-of-file, and
-  the child's Node stops as on SIGTERM. Only a direct child of the launcher
+  the child's Node stops as on SIGTERM; a child still there `GRACE_S` (1.5 s)
+  later exits hard (`os._exit`), whatever its stop was waiting on (a service
+  must be gone within 2 s of its launcher). Only a direct child of the launcher
   (`TELESOCIAL_LAUNCHER_PID`) watches: a grandchild that inherited the
   variables but not the descriptor must not read some other file.
 
@@ -27,11 +29,14 @@ import signal
 import stat
 import sys
 import threading
+import time
 from collections.abc import Callable
 
 log = logging.getLogger(__name__)
 
 FD_ENV = "TELESOCIAL_LAUNCHER_FD"
+#: Seconds a child may take to stop once its launcher is gone, before it exits hard.
+GRACE_S = 1.5
 PID_ENV = "TELESOCIAL_LAUNCHER_PID"
 _PR_SET_PDEATHSIG = 1
 
@@ -83,6 +88,11 @@ def watch_launcher(on_gone: Callable[[], object]) -> threading.Thread | None:
             pass
         log.warning("the launcher (pid %s) is gone: stopping", pid_text)
         on_gone()
+        # A clean stop takes tens of milliseconds; one that hangs (a zenoh call waiting on
+        # the router that died with the launcher) must not outlive the launcher long.
+        time.sleep(GRACE_S)
+        log.error("still running %.1f s after the launcher went: exiting now", GRACE_S)
+        os._exit(1)
 
     thread = threading.Thread(target=wait, name="launcher-watch", daemon=True)
     thread.start()
