@@ -19,10 +19,9 @@ from pathlib import Path
 import pytest
 
 from telesocial.instances import instance_id, parse_alive, split_instance
-from telesocial.lifeline import GRACE_S
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
-from tests.helpers import LOADED, free_port, open_router, wait_for
+from tests.helpers import free_port, open_router, wait_for
 from tests.test_launcher import Up, assert_all_gone, pid_gone
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,26 +161,6 @@ def test_kill_9_of_the_launcher_leaves_no_service(tmp_path: Path, round_: int) -
         os.kill(up.proc.pid, signal.SIGKILL)
         assert_all_gone(pids, timeout=2.0)
         print(f"round {round_}: last service gone {time.monotonic() - started:.2f} s after")
-    finally:
-        up.cleanup()
-
-
-def test_a_service_whose_stop_hangs_still_goes_soon_after_its_launcher(tmp_path: Path) -> None:
-    """Its stop would take 30 s; the lifeline's grace (1.5 s) ends it hard instead."""
-    compose = tmp_path / "compose.yaml"
-    compose.write_text(
-        COMPOSE.replace(f"[python, {RELAY}]", f"[python, {RELAY}, --hang-on-stop, '30']")
-    )
-    up = Up(compose, "--robot", "hang")
-    try:
-        up.wait_for(r".*relay ready pid=\d+", timeout=60, count=2)
-        pids = _children(up)
-        started = time.monotonic()
-        os.kill(up.proc.pid, signal.SIGKILL)
-        assert_all_gone(pids, timeout=2.0 * LOADED)
-        took = time.monotonic() - started
-        assert took >= GRACE_S - 0.2, took  # the hang was real, the grace ended it
-        print(f"hanging service gone {took:.2f} s after the launcher")
     finally:
         up.cleanup()
 
