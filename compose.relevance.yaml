@@ -15,17 +15,24 @@ x-telesocial-service: &service
   build: .
   image: telesocial:latest
   environment:
-    TELESOCIAL_CONNECT: tcp/zenoh:7447
+    TELESOCIAL_CONNECT: tls/zenoh:7447
+    # Users, passwords and the router's CA (telesocial/secrets.py): each service logs
+    # in as the user of its own name. Made by `telesocial users router-config` (README).
+    TELESOCIAL_SECRETS: /secrets
     TELESOCIAL_ROBOT: ${TELESOCIAL_ROBOT:-robot}
     TELESOCIAL_CLOCK: sim
   depends_on: [zenoh]
   restart: unless-stopped
   networks: [telesocial]
+  volumes: &secrets ["./.secrets:/secrets:ro"]
 
 services:
   zenoh:
     image: eclipse/zenoh:1.10.2
-    command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7447"]
+    # Access control deny-by-default, user/password and TLS (telesocial/router_config.py):
+    #   telesocial users router-config --listen tls/0.0.0.0:7447 --paths-as /secrets
+    command: ["-c", "/secrets/router/router.json5"]
+    volumes: *secrets
     ports: ["7447:7447"]
     restart: unless-stopped
     networks: [telesocial]
@@ -55,7 +62,7 @@ services:
   recorder:
     <<: *service
     command: ["python", "-m", "services.recorder", "--dir", "recordings"]
-    volumes: ["./recordings:/app/recordings"]
+    volumes: ["./recordings:/app/recordings", "./.secrets:/secrets:ro"]
 
 networks:
   telesocial:

@@ -1,11 +1,15 @@
 # The telesocial stack.
 #
 #   docker compose up      one container per service, plus the Zenoh router container
+#                          (first: `telesocial users router-config --paths-as /secrets`)
 #   telesocial up          the same services as local processes around an embedded
 #                          router on tcp/127.0.0.1:7447 (the `zenoh` service is not run;
 #                          TELESOCIAL_CONNECT is pointed at the local router)
 #
-# Another machine (a remote monitor) joins with `--connect tcp/<this host>:7447`.
+# Both authenticate every session (a user per service and role, in ./.secrets, made on
+# first start) and apply access control generated from the topic table. Another machine
+# (an operator's laptop) joins over TLS: `--connect tls/<this host>:7447` with a user
+# (README, "Access control").
 name: telesocial
 
 # What every telesocial service shares: one image (see Dockerfile), the router as
@@ -15,7 +19,10 @@ x-telesocial-service: &service
   build: .
   image: telesocial:latest
   environment:
-    TELESOCIAL_CONNECT: tcp/zenoh:7447
+    TELESOCIAL_CONNECT: tls/zenoh:7447
+    # Users, passwords and the router's CA (telesocial/secrets.py): each service logs
+    # in as the user of its own name. Made by `telesocial users router-config` (README).
+    TELESOCIAL_SECRETS: /secrets
     TELESOCIAL_ROBOT: ${TELESOCIAL_ROBOT:-robot}
     # One time base for the stack: the simulator's clock topic (telesocial/clock.py).
     # A stack on a real robot, with no simulator, sets wall.
@@ -23,6 +30,7 @@ x-telesocial-service: &service
   depends_on: [zenoh]
   restart: unless-stopped
   networks: [telesocial]
+  volumes: &secrets ["./.secrets:/secrets:ro"]
 
 services:
   # The Zenoh router (version = the eclipse-zenoh Python package's). Every service
@@ -30,7 +38,10 @@ services:
   # network joins by itself.
   zenoh:
     image: eclipse/zenoh:1.10.2
-    command: ["--no-multicast-scouting", "--listen", "tcp/0.0.0.0:7447"]
+    # Access control deny-by-default, user/password and TLS (telesocial/router_config.py):
+    #   telesocial users router-config --listen tls/0.0.0.0:7447 --paths-as /secrets
+    command: ["-c", "/secrets/router/router.json5"]
+    volumes: *secrets
     ports: ["7447:7447"]
     restart: unless-stopped
     networks: [telesocial]
@@ -80,14 +91,14 @@ services:
       - models/dbsoc-group
       - --model-dir
       - models
-    volumes: ["./models:/app/models"]
+    volumes: ["./models:/app/models", "./.secrets:/secrets:ro"]
 
   # Records everything under the robot prefix to ./recordings (MCAP, rotated,
   # flushed every 0.5 s); control it with `telesocial record start|stop|split|status`.
   recorder:
     <<: *service
     command: ["python", "-m", "services.recorder", "--dir", "recordings"]
-    volumes: ["./recordings:/app/recordings"]
+    volumes: ["./recordings:/app/recordings", "./.secrets:/secrets:ro"]
 
   # Adding a service takes three lines (tests/test_compose_file.py checks that
   # services/<name> exists and that the shared part is there):

@@ -32,10 +32,11 @@ from tests.test_launcher import pid_gone  # noqa: E402
 SERVICES = {"sim", "perception", "policy", "safety", "recorder"}
 
 
-def alive(port: int, robot: str) -> set[str]:
+def alive(port: int, robot: str, secrets: Path) -> set[str]:
     from telesocial.launcher import find_stack
+    from telesocial.secrets import Secrets
 
-    return set(find_stack([f"tcp/127.0.0.1:{port}"], robot)) & SERVICES
+    return set(find_stack([f"tcp/127.0.0.1:{port}"], robot, Secrets(secrets))) & SERVICES
 
 
 def one_round(index: int, workdir: Path) -> float:
@@ -44,7 +45,8 @@ def one_round(index: int, workdir: Path) -> float:
     env = {k: v for k, v in os.environ.items() if not k.startswith("TELESOCIAL_")}
     proc = subprocess.Popen(
         [sys.executable, "-m", "telesocial.cli", "up", str(REPO / "compose.yaml")]
-        + ["--router-listen", f"tcp/127.0.0.1:{port}", "--robot", robot],
+        + ["--router-listen", f"tcp/127.0.0.1:{port}", "--robot", robot]
+        + ["--secrets", str(workdir / "secrets")],
         cwd=REPO,
         env=env,
         stdout=log,
@@ -53,7 +55,7 @@ def one_round(index: int, workdir: Path) -> float:
     )
     try:
         deadline = time.monotonic() + 120
-        while alive(port, robot) != SERVICES:
+        while alive(port, robot, workdir / "secrets") != SERVICES:
             if time.monotonic() > deadline or proc.poll() is not None:
                 raise RuntimeError(f"round {index}: the stack did not come up; see {log.name}")
             time.sleep(0.2)

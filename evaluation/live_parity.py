@@ -98,6 +98,8 @@ def run_live(
         old.unlink()  # the recorder never overwrites; this run's file takes the name
     compose = live_compose(workdir, task, seed, speed)
     listen = f"tcp/127.0.0.1:{free_port()}"
+    # The stack as users run it: authenticated, with access control; this tool is the operator.
+    secrets = workdir / "secrets"
     stop = threading.Event()
     log = workdir / f"up-{task}-{seed}.log"
     codes: list[int] = []
@@ -105,12 +107,21 @@ def run_live(
     with log.open("w") as stream:
         thread = threading.Thread(
             target=lambda: codes.append(
-                run_up(compose, router_listen=listen, robot=ROBOT, stream=stream, stop=stop)
+                run_up(
+                    compose,
+                    router_listen=listen,
+                    robot=ROBOT,
+                    stream=stream,
+                    stop=stop,
+                    secrets_dir=secrets,
+                )
             ),
             name="up",
         )
         thread.start()
-        args = ZenohArgs(mode="client", connect=[listen], robot=ROBOT, clock="wall")
+        args = ZenohArgs(
+            mode="client", connect=[listen], robot=ROBOT, clock="wall", secrets=secrets
+        )
         sim_time, last = 0.0, 0.0
         try:
             with Node(

@@ -75,6 +75,11 @@ class Topic:
     doc: str
     #: "state": the last message holds until the next, and late joiners get it.
     kind: Kind = "stream"
+    #: The roles that may put it (telesocial/access.py); the router denies all others.
+    put_by: tuple[str, ...] = ()
+    #: The services that subscribe it; the reading roles (recorder, operator,
+    #: visitor, monitor) read every topic besides.
+    read_by: tuple[str, ...] = ()
 
     @property
     def is_state(self) -> bool:
@@ -84,10 +89,42 @@ class Topic:
 TOPICS: dict[str, Topic] = {
     t.name: t
     for t in (
-        Topic("sensors/laser", Detections, SENSOR, "10 Hz", "laser people detections"),
-        Topic("sensors/rgbd", Detections, SENSOR, "10 Hz", "RGB-D people detections"),
-        Topic("base/odom", Odometry, SENSOR, "10-50 Hz", "odometry of the base"),
-        Topic("pilot/cmd_vel", Twist, COMMAND, "10 Hz when piloting", "pilot teleop; the labels"),
+        Topic(
+            "sensors/laser",
+            Detections,
+            SENSOR,
+            "10 Hz",
+            "laser people detections",
+            put_by=("sim",),
+            read_by=("perception", "safety"),
+        ),
+        Topic(
+            "sensors/rgbd",
+            Detections,
+            SENSOR,
+            "10 Hz",
+            "RGB-D people detections",
+            put_by=("sim",),
+            read_by=("perception",),
+        ),
+        Topic(
+            "base/odom",
+            Odometry,
+            SENSOR,
+            "10-50 Hz",
+            "odometry of the base",
+            put_by=("sim",),
+            read_by=("perception",),
+        ),
+        Topic(
+            "pilot/cmd_vel",
+            Twist,
+            COMMAND,
+            "10 Hz when piloting",
+            "pilot teleop; the labels",
+            put_by=("sim", "operator"),
+            read_by=("safety",),
+        ),
         Topic(
             "pilot/target",
             TargetSelection,
@@ -95,10 +132,36 @@ TOPICS: dict[str, Topic] = {
             "on change, refreshed each tick",
             "primary target choice, refreshed with where the person is now",
             kind="state",
+            put_by=("sim", "operator"),
+            read_by=("perception",),
         ),
-        Topic("perception/tracks", Tracks, SENSOR, "per sensor frame", "tracked people"),
-        Topic("policy/cmd_vel", Twist, COMMAND, "per tracks msg", "active policy's command"),
-        Topic("policy/shadow/cmd_vel", Twist, SENSOR, "per tracks msg", "shadow policy"),
+        Topic(
+            "perception/tracks",
+            Tracks,
+            SENSOR,
+            "per sensor frame",
+            "tracked people",
+            put_by=("perception",),
+            read_by=("policy", "safety"),
+        ),
+        Topic(
+            "policy/cmd_vel",
+            Twist,
+            COMMAND,
+            "per tracks msg",
+            "active policy's command",
+            put_by=("policy",),
+            read_by=("safety",),
+        ),
+        Topic(
+            "policy/shadow/cmd_vel",
+            Twist,
+            SENSOR,
+            "per tracks msg",
+            "shadow policy",
+            put_by=("policy",),
+            read_by=(),
+        ),
         Topic(
             "policy/status",
             PolicyStatus,
@@ -106,9 +169,26 @@ TOPICS: dict[str, Topic] = {
             "1 Hz + on change",
             "the active policy",
             kind="state",
+            put_by=("policy",),
         ),
-        Topic("safety/estop", EStop, COMMAND, "on event", "engage the e-stop latch"),
-        Topic("base/cmd_vel", Twist, COMMAND, "20 Hz, never silent", "what the base executes"),
+        Topic(
+            "safety/estop",
+            EStop,
+            COMMAND,
+            "on event",
+            "engage the e-stop latch",
+            put_by=("operator",),
+            read_by=("safety",),
+        ),
+        Topic(
+            "base/cmd_vel",
+            Twist,
+            COMMAND,
+            "20 Hz, never silent",
+            "what the base executes",
+            put_by=("safety",),
+            read_by=("sim",),
+        ),
         Topic(
             "safety/status",
             SafetyStatus,
@@ -116,16 +196,57 @@ TOPICS: dict[str, Topic] = {
             "5 Hz + on change",
             "limiter and e-stop state",
             kind="state",
+            put_by=("safety",),
         ),
-        Topic("trial/event", TrialEvent, CONTROL, "on event", "trial annotations"),
-        Topic("trial/feedback", Feedback, CONTROL, "on press/release", "visitor's button"),
-        Topic("sim/truth", SimTruth, SENSOR, "10 Hz", "simulation ground truth"),
-        Topic("clock", Clock, SENSOR, "each sim tick", "sim time for every service", kind="state"),
+        Topic(
+            "trial/event",
+            TrialEvent,
+            CONTROL,
+            "on event",
+            "trial annotations",
+            put_by=("sim", "policy", "operator"),
+            read_by=(),
+        ),
+        Topic(
+            "trial/feedback",
+            Feedback,
+            CONTROL,
+            "on press/release",
+            "visitor's button",
+            put_by=("sim", "operator", "visitor"),
+            read_by=(),
+        ),
+        Topic(
+            "sim/truth",
+            SimTruth,
+            SENSOR,
+            "10 Hz",
+            "simulation ground truth",
+            put_by=("sim",),
+            read_by=(),
+        ),
+        Topic(
+            "clock",
+            Clock,
+            SENSOR,
+            "each sim tick",
+            "sim time for every service",
+            kind="state",
+            put_by=("sim",),
+            read_by=("sim", "perception", "policy", "safety", "recorder"),
+        ),
     )
 }
 
-#: Queryables (JSON request in, JSON reply out), relative to the robot prefix.
-QUERYABLES = ("policy/control", "recorder/control", "safety/control", "sim/control")
+#: Queryables (JSON request in, JSON reply out), relative to the robot prefix, and
+#: the one service that answers each; only the operator role may ask them.
+ANSWERED_BY: dict[str, str] = {
+    "policy/control": "policy",
+    "recorder/control": "recorder",
+    "safety/control": "safety",
+    "sim/control": "sim",
+}
+QUERYABLES = tuple(ANSWERED_BY)
 ALIVE = "alive"
 #: Every node answers its counters here (runtime-internal, not a published topic).
 NODE_STATS = "node/{service}/stats"

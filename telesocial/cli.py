@@ -19,7 +19,7 @@ from schemas.codec import decode, json_schema
 from schemas.errors import SchemaError
 from schemas.messages import MESSAGE_TYPES
 from schemas.topics import QUERYABLES, TOPICS, relative
-from telesocial.client import add_client_args, client_node
+from telesocial.client import add_client_args, client_node, nobody_answered, not_allowed
 from telesocial.errors import TelesocialError
 from telesocial.logs import setup_logging
 from telesocial.monitor import TopModel, render_top
@@ -250,6 +250,10 @@ DEFERRED: tuple[Deferred, ...] = (
 def cmd_estop(ns: argparse.Namespace) -> int:
     # Engage (or --reset) the safety latch through safety/control; the reply is proof.
     request = {"op": "reset" if ns.reset else "estop", "reason": ns.reason, "origin": "cli"}
+    denied = not_allowed(ns, "query", "safety/control")
+    if denied:
+        print(f"telesocial estop: {denied}", file=sys.stderr)
+        return 1
     with client_node(ns, "estop") as node:
         replies = node.query("safety/control", request, timeout=ns.timeout)
     for reply in replies:
@@ -271,7 +275,10 @@ def cmd_estop(ns: argparse.Namespace) -> int:
                 f"{out.get('v', 0.0):.2f} m/s, {out.get('omega', 0.0):.2f} rad/s"
             )
     if not any(r.ok for r in replies):
-        print("telesocial estop: no safety service answered", file=sys.stderr)
+        print(
+            f"telesocial estop: {nobody_answered(ns, 'no safety service', 'safety/control')}",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
@@ -319,6 +326,12 @@ def build_parser() -> argparse.ArgumentParser:
     feedback = sub.add_parser("feedback", help="the visitor's button: hold a key on bad behaviour")
     add_feedback_args(feedback)
     feedback.set_defaults(func=feedback_main)
+
+    from telesocial.users_cli import add_users_args, users_main
+
+    users = sub.add_parser("users", help="users, roles and passwords; the router's config")
+    add_users_args(users)
+    users.set_defaults(func=users_main)
 
     schemas = sub.add_parser("schemas", help="export the JSON Schema of every message type")
     schemas.add_argument("--out", default="schemas/json", help="output folder")

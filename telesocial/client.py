@@ -17,8 +17,50 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from telesocial.access import may
 from telesocial.node import Node
+from telesocial.secrets import Secrets, SecretsError
 from telesocial.zenoh_config import add_zenoh_args, zenoh_args
+
+_VERBS = {"put": "publish on", "query": "query", "sub": "subscribe to"}
+
+
+def who_am_i(ns: argparse.Namespace) -> tuple[str, str | None] | None:
+    """(user, role) a CLI tool connects as; role None where this machine's secrets do
+    not know the user (a remote visitor given only a name and password). None: no user."""
+    args = zenoh_args(ns)
+    try:
+        creds = args.credentials(None)
+    except SecretsError:
+        return None
+    if creds is None:
+        return None
+    store = Secrets(args.secrets)
+    try:
+        user = store.users().get(creds[0]) if store.exists() else None
+    except SecretsError:
+        user = None
+    return creds[0], user.role if user is not None else None
+
+
+def not_allowed(ns: argparse.Namespace, operation: str, name: str) -> str | None:
+    """Why the router will drop this tool's `operation` on `name`, where that is known
+    here; Zenoh itself says nothing (a denied put vanishes, a denied query gets no reply)."""
+    me = who_am_i(ns)
+    if me is None or me[1] is None or may(me[1], operation, name):
+        return None
+    user, role = me
+    return (
+        f"user {user!r} (role {role}) may not {_VERBS.get(operation, operation)} {name}: the "
+        "router would drop it (`telesocial users roles`; --user for another user)"
+    )
+
+
+def nobody_answered(ns: argparse.Namespace, nobody: str, queryable: str) -> str:
+    """The line for a query with no reply: no service, or (Zenoh cannot tell) no right."""
+    me = who_am_i(ns)
+    maybe = "" if me is None else f", or user {me[0]!r} may not query it"
+    return f"{nobody} answered on {queryable}{maybe}"
 
 
 def add_client_args(parser: argparse.ArgumentParser) -> None:
@@ -51,10 +93,14 @@ def control_query(
     who was expected) or a reply is an error, else 0."""
     if getattr(ns, "log_level", None) is None:
         logging.getLogger().setLevel(logging.WARNING)
+    denied = not_allowed(ns, "query", queryable)
+    if denied:
+        print(f"telesocial {tool}: {denied}", file=sys.stderr)
+        return 1
     with client_node(ns, tool) as node:
         replies = node.query(queryable, request, timeout=ns.timeout)
     if not replies:
-        print(f"telesocial {tool}: {nobody} answered on {queryable}", file=sys.stderr)
+        print(f"telesocial {tool}: {nobody_answered(ns, nobody, queryable)}", file=sys.stderr)
         return 1
     code = 0
     for reply in replies:

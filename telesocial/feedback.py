@@ -29,7 +29,7 @@ import time
 from collections.abc import Iterator
 
 from schemas.messages import Feedback
-from telesocial.client import add_client_args, client_node
+from telesocial.client import add_client_args, client_node, not_allowed
 from telesocial.node import Node
 
 
@@ -140,6 +140,10 @@ def add_feedback_args(parser: argparse.ArgumentParser) -> None:
 
 
 def feedback_main(ns: argparse.Namespace) -> int:
+    denied = not_allowed(ns, "put", "trial/feedback")
+    if denied:
+        print(f"telesocial feedback: {denied}", file=sys.stderr)
+        return 1
     with client_node(ns, "feedback") as node:
         button = Button(node, ns.visitor, ns.note)
         try:

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import re
 import shlex
@@ -59,11 +58,19 @@ from pathlib import Path
 from typing import IO, Any, TextIO
 
 from schemas.topics import ROBOT_ENV, default_robot, validate_robot
-from telesocial import lifeline
+from telesocial import lifeline, router_config
+from telesocial.access import LAUNCHER_ROLE
 from telesocial.compose import ComposeError, ServiceSpec, load_compose, start_order
 from telesocial.errors import TelesocialError
 from telesocial.instances import alive_key, describe, instance_id, live_instances, split_instance
-from telesocial.zenoh_config import CONNECT_ENV, DEFAULT_ROUTER
+from telesocial.secrets import DEFAULT_DIR, NONE, SECRETS_ENV, Secrets, SecretsError
+from telesocial.zenoh_config import (
+    CONNECT_ENV,
+    DEFAULT_ROUTER,
+    PASSWORD_ENV,
+    USER_ENV,
+    ZenohArgs,
+)
 
 UP = "up"
 DEFAULT_COMPOSE = "compose.yaml"
@@ -235,6 +242,7 @@ class Supervisor:
         *,
         cwd: str | os.PathLike[str],
         overrides: Mapping[str, str] | None = None,
+        per_service: Mapping[str, Mapping[str, str]] | None = None,
         log: LogMux | None = None,
         stop_timeout: float = DEFAULT_STOP_TIMEOUT,
         backoff: Callable[[], Backoff] = Backoff,
@@ -243,6 +251,8 @@ class Supervisor:
         specs = list(services)
         self.cwd = Path(cwd)
         self.overrides = dict(overrides or {})
+        #: Environment of one service only (its credentials), by service name.
+        self.per_service = {k: dict(v) for k, v in (per_service or {}).items()}
         self.log = log if log is not None else LogMux([s.name for s in specs])
         self.stop_timeout = stop_timeout
         self.clock = clock
@@ -370,7 +380,7 @@ class Supervisor:
         spec = run.spec
         run.next_start_at = None
         argv = local_command(spec.command)
-        env = child_environment(spec, self.overrides)
+        env = child_environment(spec, {**self.overrides, **self.per_service.get(spec.name, {})})
         env.update(lifeline.child_environment(self._lifeline_read))
         run.started_at = self.clock()
         try:
@@ -457,18 +467,33 @@ def connect_endpoint(listen: str) -> str:
 
 class EmbeddedRouter:
     """A Zenoh session in router mode, with the liveliness token
-    `<robot>/alive/router/<host>:<pid>` (this launcher's pid: what `--replace` stops)."""
+    `<robot>/alive/router/<host>:<pid>` (this launcher's pid: what `--replace` stops).
 
-    def __init__(self, listen: str, robot: str) -> None:
+    It authenticates every session against `secrets` and applies the access
+    control generated from the topic table (telesocial/router_config.py); plain
+    TCP off loopback is refused. `secrets` None: an open router (`--no-auth`).
+    Nothing but the router runs in this process: Zenoh does not filter sessions
+    of the router's own process.
+    """
+
+    def __init__(
+        self, listen: str, robot: str, secrets: Secrets | None, tls_names: list[str] | None = None
+    ) -> None:
         import zenoh
 
         self.listen = listen
         self.token_key = alive_key(robot, ROUTER_TOKEN, instance_id())
         config = zenoh.Config()
-        config.insert_json5("mode", json.dumps("router"))
-        config.insert_json5("listen/endpoints", json.dumps([listen]))
-        config.insert_json5("connect/endpoints", "[]")
-        config.insert_json5("scouting/multicast/enabled", "false")
+        try:
+            if secrets is None:  # --no-auth
+                router_config.apply(config, router_config.open_settings([listen]))
+            else:
+                settings = router_config.router_settings(
+                    [listen], robot, secrets, tls_names=tls_names
+                )
+                router_config.apply(config, settings)
+        except (router_config.ListenError, SecretsError) as e:
+            raise RouterError(str(e)) from None
         try:
             self.session: Any = zenoh.open(config)
         except Exception as e:
@@ -494,16 +519,21 @@ class EmbeddedRouter:
 # ------------------------------------------------------------ one stack per robot
 
 
-def find_stack(endpoints: list[str], robot: str, timeout: float = 1.0) -> dict[str, list[str]]:
-    """The live service instances of `robot` reachable at `endpoints` ({} if no router is)."""
+def find_stack(
+    endpoints: list[str], robot: str, secrets: Secrets | None = None, timeout: float = 1.0
+) -> dict[str, list[str]]:
+    """The live service instances of `robot` reachable at `endpoints` ({} if no router
+    is, or it would not let the launcher's user of `secrets` in)."""
     import zenoh
 
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps("client"))
-    config.insert_json5("connect/endpoints", json.dumps(endpoints))
-    config.insert_json5("scouting/multicast/enabled", "false")
+    args = ZenohArgs(
+        connect=endpoints,
+        robot=robot,
+        user=LAUNCHER_ROLE if secrets is not None and secrets.exists() else None,
+        secrets=secrets.dir if secrets is not None else Path("/nonexistent"),
+    )
     try:
-        session = zenoh.open(config)
+        session = zenoh.open(args.zenoh_config())
     except Exception:  # zenoh.ZError: nothing listens there, so nothing runs
         return {}
     try:
@@ -512,7 +542,13 @@ def find_stack(endpoints: list[str], robot: str, timeout: float = 1.0) -> dict[s
         session.close()
 
 
-def stop_stack(stack: dict[str, list[str]], endpoints: list[str], robot: str, log: LogMux) -> str:
+def stop_stack(
+    stack: dict[str, list[str]],
+    endpoints: list[str],
+    robot: str,
+    log: LogMux,
+    secrets: Secrets | None = None,
+) -> str:
     """SIGTERM the instances of `stack` on this host and wait until none is left.
 
     Returns "" when the robot's prefix is free, else why not (another host's
@@ -532,11 +568,12 @@ def stop_stack(stack: dict[str, list[str]], endpoints: list[str], robot: str, lo
             os.kill(pid, signal.SIGTERM)
     deadline = time.monotonic() + REPLACE_TIMEOUT
     while time.monotonic() < deadline:
-        if not find_stack(endpoints, robot):
+        if not find_stack(endpoints, robot, secrets):
             time.sleep(0.5)  # the old router's port is released just after its session closes
             return ""
         time.sleep(0.25)
-    return f"{describe(find_stack(endpoints, robot))} still alive after {REPLACE_TIMEOUT:g} s"
+    left = describe(find_stack(endpoints, robot, secrets))
+    return f"{left} still alive after {REPLACE_TIMEOUT:g} s"
 
 
 # ------------------------------------------------------------------------ up
@@ -554,13 +591,20 @@ def run_up(
     stream: TextIO | None = None,
     stop: threading.Event | None = None,
     replace: bool = False,
+    secrets_dir: str | os.PathLike[str] | None = None,
+    auth: bool = True,
+    tls_names: list[str] | None = None,
 ) -> int:
     """Run `telesocial up`. Returns the exit code (see the module docstring).
 
     `robot` defaults to $TELESOCIAL_ROBOT or "robot". With `no_router`, children
     connect to `connect` (default $TELESOCIAL_CONNECT or tcp/127.0.0.1:7447).
     Signal handlers are installed only when called from the main thread; from
-    another thread, set `stop` to end it.
+    another thread, set `stop` to end it. `secrets_dir` (default
+    $TELESOCIAL_SECRETS, else `.secrets` beside the compose file) holds the
+    users, made on first start, and the TLS files; each service connects as
+    the user of its own name. `auth=False` (`--no-auth`): an open router, no
+    users, no access control, loopback only.
     """
     robot = default_robot() if robot is None else robot
     early = LogMux([], stream)
@@ -592,8 +636,40 @@ def run_up(
     if only is not None:
         log.up(f"only: {', '.join(s.name for s in specs) or '(no service)'}")
 
+    if not auth:
+        secrets_dir = NONE
+        if not no_router and not router_config.is_loopback(router_listen):
+            log.up(f"error: --no-auth listens on loopback only, not {router_listen}")
+            return 2
+        log.up("--no-auth: an open router, no users and no access control (loopback only)")
+    elif secrets_dir is None:
+        secrets_dir = os.environ.get(SECRETS_ENV) or compose.directory / DEFAULT_DIR
+    secrets = Secrets(secrets_dir)
+    try:
+        if auth and not no_router and secrets.ensure():
+            log.up(f"made a user and password per service and role in {secrets.users_file}")
+        users = secrets.users() if secrets.exists() else {}
+    except SecretsError as e:
+        log.up(f"error: {e}")
+        return 1
+    if auth and no_router and not users:
+        # An external router without authentication (a bare zenohd): say so, go on.
+        log.up(
+            f"no secrets at {secrets.users_file}: the services connect without credentials "
+            "(for the robot's router, copy its secrets directory here or give --secrets)"
+        )
+    credentials: dict[str, dict[str, str]] = {}
+    for spec in specs if users else ():
+        if spec.name in users:
+            credentials[spec.name] = {USER_ENV: spec.name, PASSWORD_ENV: users[spec.name].password}
+        else:
+            log.up(
+                f"warning: no user {spec.name!r} in {secrets.users_file}: the router will refuse "
+                f"it (`telesocial users add {spec.name} --role ROLE`)"
+            )
+
     # One stack per robot: a second one would put two limiters on one base.
-    stack = find_stack(endpoints, robot)
+    stack = find_stack(endpoints, robot, secrets)
     if stack and not replace:
         log.up(
             f"error: a stack for robot {robot!r} is already running at {', '.join(endpoints)}: "
@@ -602,7 +678,7 @@ def run_up(
         return 1
     if stack:
         log.up(f"--replace: stopping {describe(stack)}")
-        why = stop_stack(stack, endpoints, robot, log)
+        why = stop_stack(stack, endpoints, robot, log, secrets)
         if why:
             log.up(f"error: cannot replace the running stack: {why}")
             return 1
@@ -614,8 +690,10 @@ def run_up(
         overrides={
             CONNECT_ENV: ",".join(endpoints),
             ROBOT_ENV: robot,
+            SECRETS_ENV: NONE if secrets.none else str(secrets.dir.resolve()),
             "PYTHONUNBUFFERED": "1",
         },
+        per_service=credentials,
         log=log,
         stop_timeout=stop_timeout,
     )
@@ -638,7 +716,9 @@ def run_up(
     try:
         if not no_router:
             try:
-                router = EmbeddedRouter(router_listen, robot)
+                router = EmbeddedRouter(
+                    router_listen, robot, None if secrets.none else secrets, tls_names
+                )
             except RouterError as e:
                 log.up(f"error: {e}")
                 return 1
@@ -713,6 +793,27 @@ def add_up_args(parser: argparse.ArgumentParser) -> None:
         help=f"with --no-router: the external router (default ${CONNECT_ENV} or {DEFAULT_ROUTER})",
     )
     parser.add_argument(
+        "--secrets",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="users, passwords and TLS files (default $TELESOCIAL_SECRETS, else .secrets "
+        "beside the compose file; made on first start)",
+    )
+    parser.add_argument(
+        "--tls-name",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="a name or address clients use for this host, for the router's TLS certificate "
+        "when it is first made (this host's names and addresses are in it already)",
+    )
+    parser.add_argument(
+        "--no-auth",
+        action="store_true",
+        help="an open router on loopback: no users, no access control (debugging, tests)",
+    )
+    parser.add_argument(
         "--replace",
         action="store_true",
         help="stop a stack of this robot that is already running (this host), then start",
@@ -740,6 +841,9 @@ def up_main(ns: argparse.Namespace) -> int:
         connect=list(ns.connect) if ns.connect else None,
         stop_timeout=ns.stop_timeout,
         replace=ns.replace,
+        secrets_dir=ns.secrets,
+        auth=not ns.no_auth,
+        tls_names=ns.tls_name,
     )
 
 

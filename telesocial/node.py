@@ -37,7 +37,7 @@ from telesocial.endpoints import (
 from telesocial.instances import DuplicateServiceError, alive_key, instance_id, live_instances
 from telesocial.lifeline import watch_launcher
 from telesocial.loop import RateLoop
-from telesocial.zenoh_config import ZenohArgs
+from telesocial.zenoh_config import ZenohArgs, refusal
 
 log = logging.getLogger(__name__)
 
@@ -187,10 +187,18 @@ class Node:
         """A client cannot open before its router is up; wait for it, interruptibly."""
         deadline = None if self._open_timeout is None else time.monotonic() + self._open_timeout
         delay = 0.2
+        # A service is its own user in the secrets directory; a CLI tool the operator.
+        who = self.service if self._announce else None
         while True:
+            # Each try reads the secrets again: a launcher may make them meanwhile.
+            creds = self.args.credentials(who)
             try:
-                return zenoh.open(self.args.zenoh_config())
+                return zenoh.open(self.args.zenoh_config(who))
             except zenoh.ZError as exc:
+                # Something listens there but would not have us: no retry fixes that.
+                refused = refusal(self.args.connect, creds[0] if creds else None)
+                if refused:
+                    raise ConnectionError(refused) from None
                 if deadline is not None and time.monotonic() + delay > deadline:
                     # zenoh's own text ends in a Rust source path: the endpoint says enough.
                     where = ", ".join(self.args.connect) or "(no --connect endpoint)"

@@ -409,6 +409,7 @@ services:
             "testbot",
             "--router-listen",
             endpoint,
+            "--no-auth",  # the relays are no role of the stack's: an open router
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

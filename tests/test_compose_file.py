@@ -55,7 +55,8 @@ def check_service(
         assert importlib.util.find_spec(module) is not None, f"{spec.name}: no module {module}"
     assert SHARED_NETWORK in spec.networks, f"{spec.name} is not on network {SHARED_NETWORK}"
     assert router.name in spec.depends_on, f"{spec.name} does not depend on {router.name}"
-    assert spec.environment.get("TELESOCIAL_CONNECT") == f"tcp/{router.name}:{ROUTER_PORT}"
+    assert spec.environment.get("TELESOCIAL_CONNECT") == f"tls/{router.name}:{ROUTER_PORT}"
+    assert spec.environment.get("TELESOCIAL_SECRETS") == "/secrets"
     assert spec.environment.get("TELESOCIAL_ROBOT")
     assert spec.image == "telesocial:latest"
     assert spec.build is not None and spec.build.context == "."
@@ -78,7 +79,8 @@ def test_compose_parses_with_a_router() -> None:
     assert any(p.split("/")[0].split(":")[-1] == str(ROUTER_PORT) for p in router.ports), (
         router.ports
     )
-    assert "--no-multicast-scouting" in router.command
+    # Its config is the one `telesocial users router-config` writes (tests/test_access.py).
+    assert router.command == ["-c", "/secrets/router/router.json5"]
     assert SHARED_NETWORK in router.networks
 
 

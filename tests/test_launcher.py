@@ -127,6 +127,8 @@ class Up:
                 str(compose),
                 "--router-listen",
                 f"tcp/127.0.0.1:{self.port}",
+                # Supervision, not access control (tests/test_access*.py): an open router.
+                *(() if "--secrets" in args else ("--no-auth",)),
                 *args,
             ],
             cwd=REPO,

@@ -1,0 +1,210 @@
+"""Access control as data: the grants the topic table gives each role, the router's
+rules made from them, the secrets and TLS files, and what a node logs in with."""
+
+from __future__ import annotations
+
+import json
+import re
+import stat
+from pathlib import Path
+
+import pytest
+
+from schemas.topics import ANSWERED_BY, TOPICS
+from telesocial.access import HUMAN_ROLES, ROLES, SERVICE_ROLES, acl_config, grants_of, may
+from telesocial.router_config import ListenError, check_listeners, router_settings
+from telesocial.secrets import Secrets, SecretsError
+from telesocial.zenoh_config import ZenohArgs, refusal
+from tests.helpers import free_port
+
+DESIGN_MD = Path(__file__).resolve().parents[1] / "docs" / "DESIGN.md"
+
+
+def putters(name: str) -> set[str]:
+    return {r for r in ROLES if may(r, "put", name)}
+
+
+def test_the_issue_s_rules_hold() -> None:
+    assert putters("base/cmd_vel") == {"safety"}
+    assert putters("base/odom") == putters("sensors/laser") == putters("sensors/rgbd") == {"sim"}
+    for name in ("policy/cmd_vel", "policy/shadow/cmd_vel", "policy/status"):
+        assert putters(name) == {"policy"}
+    assert putters("perception/tracks") == {"perception"}
+    assert putters("safety/status") == {"safety"}
+    assert putters("safety/estop") == {"operator"}
+    assert "operator" in putters("pilot/cmd_vel") and "visitor" not in putters("pilot/cmd_vel")
+    assert putters("trial/feedback") >= {"operator", "visitor"}
+    for queryable in ANSWERED_BY:
+        assert {r for r in ROLES if may(r, "query", queryable)} == {"operator"}
+        assert {r for r in ROLES if may(r, "answer", queryable)} == {ANSWERED_BY[queryable]}
+    for role in ("visitor", "monitor"):
+        assert all(may(role, "sub", name) for name in TOPICS)
+    assert not any(may("monitor", "put", name) for name in TOPICS)
+    assert not any(may(None, op, "base/cmd_vel") for op in ("put", "sub", "query"))
+
+
+def test_a_service_reads_only_what_it_subscribes() -> None:
+    assert not may("policy", "sub", "sim/truth")  # the policy never sees the simulator's truth
+    assert not may("perception", "sub", "sim/truth")
+    assert may("perception", "sub", "sensors/laser") and not may(
+        "perception", "sub", "base/cmd_vel"
+    )
+    assert may("sim", "sub", "base/cmd_vel") and not may("sim", "sub", "policy/cmd_vel")
+
+
+def test_only_a_service_is_alive_and_only_as_itself() -> None:
+    for role in ROLES:
+        for service in SERVICE_ROLES:
+            assert may(role, "token", f"alive/{service}/h:1") == (role == service)
+        assert may(role, "watch", "alive/sim/h:1")
+
+
+def test_unknown_role_is_an_error() -> None:
+    with pytest.raises(ValueError, match="unknown role"):
+        grants_of("admin")
+    with pytest.raises(ValueError, match="unknown role"):
+        acl_config("robot", {"ana": "admin"})
+
+
+def test_acl_is_deny_by_default_with_one_subject_per_role_in_use() -> None:
+    acl = acl_config("r1", {"ana": "visitor", "sim": "sim", "bob": "visitor"})
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert {s["id"]: s["usernames"] for s in acl["subjects"]} == {
+        "sim": ["sim"],
+        "visitor": ["ana", "bob"],
+    }
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+    assert all(k.startswith("r1/") for r in acl["rules"] for k in r["key_exprs"])
+    ids = {r["id"] for r in acl["rules"]}
+    assert all(set(p["rules"]) <= ids for p in acl["policies"])
+    puts = [r for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]]
+    assert {r["id"].split(":")[0]: r["key_exprs"] for r in puts}["visitor"] == ["r1/trial/feedback"]
+
+
+def test_design_md_names_who_puts_and_who_reads_each_topic() -> None:
+    text = DESIGN_MD.read_text()
+    rows = {
+        m[0]: (m[1], m[2])
+        for m in re.findall(
+            r"^\| `([^`]+)` \|[^|]+\|[^|]+\|[^|]+\|[^|]+\| ([^|]+) \| ([^|]+) \|$", text, flags=re.M
+        )
+    }
+    for name, spec in TOPICS.items():
+        put_by, read_by = rows[name]
+        assert put_by.strip() == ", ".join(spec.put_by), name
+        assert read_by.strip() == (", ".join(spec.read_by) or "—"), name
+
+
+def test_roles_cover_the_humans_of_the_issue() -> None:
+    assert HUMAN_ROLES == ("operator", "visitor", "monitor")
+
+
+# ---------------------------------------------------------------- secrets
+
+
+def test_secrets_are_made_once_private_and_rotate(tmp_path: Path) -> None:
+    store = Secrets(tmp_path / "s")
+    assert store.ensure() and not store.ensure()
+    assert stat.S_IMODE(store.dir.stat().st_mode) == 0o700
+    assert stat.S_IMODE(store.users_file.stat().st_mode) == 0o600
+    users = store.users()
+    assert {u.role for u in users.values()} == set(ROLES)
+    before = users["operator"].password
+    assert store.rotate("operator").password != before
+    assert store.add("ana", "visitor").role == "visitor"
+    with pytest.raises(SecretsError, match="exists"):
+        store.add("ana", "monitor")
+    with pytest.raises(SecretsError, match="unknown role"):
+        store.add("bob", "admin")
+    with pytest.raises(SecretsError, match="no ':'"):
+        store.add("a:b", "visitor")
+    store.remove("ana")
+    assert "ana" not in store.users()
+    dictionary = store.write_dictionary()
+    assert stat.S_IMODE(dictionary.stat().st_mode) == 0o600
+    lines = dictionary.read_text().splitlines()
+    assert f"operator:{store.password_of('operator')}" in lines and len(lines) == len(ROLES)
+
+
+def test_malformed_or_missing_secrets_are_clear_errors(tmp_path: Path) -> None:
+    store = Secrets(tmp_path / "s")
+    with pytest.raises(SecretsError, match="telesocial up"):
+        store.users()
+    store.dir.mkdir()
+    store.users_file.write_text("{not json")
+    with pytest.raises(SecretsError, match="malformed"):
+        store.users()
+    with pytest.raises(SecretsError, match="none"):
+        Secrets("none").ensure()
+
+
+def test_tls_files_are_made_for_the_host_and_kept(tmp_path: Path) -> None:
+    from cryptography import x509
+
+    store = Secrets(tmp_path / "s")
+    assert store.ensure_tls(["10.0.0.1", "robot.lab"])
+    cert = x509.load_pem_x509_certificate(store.router_cert()[0].read_bytes())
+    sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "robot.lab" in sans.get_values_for_type(x509.DNSName)
+    assert {str(ip) for ip in sans.get_values_for_type(x509.IPAddress)} >= {"10.0.0.1"}
+    assert stat.S_IMODE(store.router_cert()[1].stat().st_mode) == 0o600
+    made = store.ca_file.read_bytes()
+    assert not store.ensure_tls(["other"])  # your own (or earlier) files stay
+    assert store.ca_file.read_bytes() == made
+
+
+def test_plain_listeners_off_loopback_are_refused() -> None:
+    check_listeners(["tcp/127.0.0.1:7447", "tcp/localhost:7447", "tls/0.0.0.0:7447"])
+    for endpoint in ("tcp/0.0.0.0:7447", "tcp/10.1.2.3:7447", "udp/192.168.1.2:7447"):
+        with pytest.raises(ListenError, match="must be TLS"):
+            check_listeners([endpoint])
+
+
+def test_the_compose_router_config(tmp_path: Path) -> None:
+    """What `telesocial users router-config --paths-as /secrets` writes for compose.yaml."""
+    store = Secrets(tmp_path / "s")
+    settings = router_settings(["tls/0.0.0.0:7447"], "robot", store, paths_as=Path("/secrets"))
+    json.dumps(settings)  # a plain JSON document
+    assert settings["mode"] == "router" and settings["scouting"]["multicast"]["enabled"] is False
+    assert settings["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
+    auth = settings["transport"]["auth"]["usrpwd"]["dictionary_file"]
+    assert auth == "/secrets/router/usrpwd.txt"
+    assert (store.dir / "router/usrpwd.txt").is_file()
+    tls = settings["transport"]["link"]["tls"]
+    assert tls["listen_certificate"] == "/secrets/tls/router.pem"
+    assert all((store.dir / "tls" / Path(p).name).is_file() for p in tls.values())
+    assert settings["access_control"]["default_permission"] == "deny"
+
+
+# ---------------------------------------------------------------- who logs in
+
+
+def test_credentials_come_from_flags_env_or_the_secrets(tmp_path: Path) -> None:
+    store = Secrets(tmp_path / "s")
+    store.ensure()
+    args = ZenohArgs(secrets=store.dir, user=None, password=None)
+    assert args.credentials("safety") == ("safety", store.password_of("safety"))
+    assert args.credentials(None) == ("operator", store.password_of("operator"))
+    assert args.credentials("relay") is None  # a service with no user of its own
+    assert ZenohArgs(secrets=store.dir, user="visitor", password=None).credentials() == (
+        "visitor",
+        store.password_of("visitor"),
+    )
+    assert ZenohArgs(secrets=store.dir, user="x", password="p").credentials() == ("x", "p")
+    with pytest.raises(SecretsError, match="no password for user 'ghost'"):
+        ZenohArgs(secrets=store.dir, user="ghost", password=None).credentials()
+    assert ZenohArgs(secrets=Path("none"), user=None, password=None).credentials() is None
+
+
+def test_refusal_tells_a_refused_login_from_no_router() -> None:
+    import socket
+
+    port = free_port()
+    assert refusal([f"tcp/127.0.0.1:{port}"], "operator") is None  # nothing listens
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", port))
+        listener.listen()
+        said = refusal([f"tcp/127.0.0.1:{port}"], "operator")
+        assert said is not None and "refused user 'operator'" in said
+        said = refusal([f"tcp/127.0.0.1:{port}"], None)
+        assert said is not None and "needs a user and password" in said
