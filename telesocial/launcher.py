@@ -32,7 +32,8 @@ run here without Docker:
   of its robot where its services will connect (its router's endpoint, or
   `--connect`) and refuses to start over them, naming them; `--replace`
   stops them first (SIGTERM to their pids, this host only: the old launcher
-  stops its own children), then starts.
+  stops its own children), then starts. With `--no-router` only the services
+  it starts count: one stack may run split over machines.
 - `up` ends by itself when no service is running and none will restart:
   0 if every service's last exit code was 0, else 1. With no service to run
   (only the router) it keeps the router up until signalled. Exit 1 also when
@@ -568,12 +569,17 @@ def stop_stack(
             os.kill(pid, signal.SIGTERM)
     deadline = time.monotonic() + REPLACE_TIMEOUT
     while time.monotonic() < deadline:
-        if not find_stack(endpoints, robot, secrets):
+        if not _overlap(find_stack(endpoints, robot, secrets), set(stack)):
             time.sleep(0.5)  # the old router's port is released just after its session closes
             return ""
         time.sleep(0.25)
-    left = describe(find_stack(endpoints, robot, secrets))
+    left = describe(_overlap(find_stack(endpoints, robot, secrets), set(stack)))
     return f"{left} still alive after {REPLACE_TIMEOUT:g} s"
+
+
+def _overlap(stack: dict[str, list[str]], names: set[str] | None) -> dict[str, list[str]]:
+    """The part of a live `stack` that is one of `names` (None: all of it)."""
+    return {k: v for k, v in stack.items() if names is None or k in names}
 
 
 # ------------------------------------------------------------------------ up
@@ -669,7 +675,11 @@ def run_up(
             )
 
     # One stack per robot: a second one would put two limiters on one base.
-    stack = find_stack(endpoints, robot, secrets)
+    # With its own router, anything alive at that endpoint is in the way (the port is
+    # one); onto another router, only the services this `up` starts: a stack split
+    # over machines (robot: sim, safety, recorder; compute: perception, policy) is one.
+    mine = None if not no_router else {s.name for s in specs}
+    stack = _overlap(find_stack(endpoints, robot, secrets), mine)
     if stack and not replace:
         log.up(
             f"error: a stack for robot {robot!r} is already running at {', '.join(endpoints)}: "

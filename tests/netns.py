@@ -424,24 +424,23 @@ class Launch:
     """Every command the multi-host tests start: the router, service stacks, CLI commands,
     the observer client and the wire. Nothing else builds an argv or an environment.
 
-    Authentication goes here: credentials per role in `env(role)` (or a secrets folder
-    flag in `zenoh_flags(role)`), and `endpoint()`'s scheme (`tls/` off loopback).
+    The stack as it runs on real machines: the router listens on TLS (plain TCP off
+    loopback is refused) and makes the users on its first start in `secrets`, which
+    every other host then shares (the README's "copy the secrets directory"): each
+    service logs in as its own user, the CLI and the observer as the operator.
     """
 
-    #: The wrapper around `telesocial up` for the split stack (see `up_argv`); None runs
-    #: `telesocial up` itself.
-    UP_MODULE: str | None = "tests.netns"
-
-    def __init__(self, topology: Topology, robot: str, compose: Path) -> None:
+    def __init__(self, topology: Topology, robot: str, compose: Path, secrets: Path) -> None:
         self.topology = topology
         self.robot = robot
         self.compose = compose
+        self.secrets = secrets
 
     # -- where and who
 
     def endpoint(self) -> str:
         """The router's endpoint, as every other process connects to it."""
-        return f"tcp/{self.topology.address('robot')}:{ROUTER_PORT}"
+        return f"tls/{self.topology.address('robot')}:{ROUTER_PORT}"
 
     @staticmethod
     def base_env() -> dict[str, str]:
@@ -452,8 +451,8 @@ class Launch:
 
     def env(self, role: str) -> dict[str, str]:
         """The environment of a process acting as `role` (router, robot, compute,
-        operator): where credentials for that role will go."""
-        return self.base_env()
+        operator): the shared secrets directory (users, passwords, the router's CA)."""
+        return {**self.base_env(), "TELESOCIAL_SECRETS": str(self.secrets)}
 
     def zenoh_flags(self, role: str) -> list[str]:
         """The Zenoh flags of a client acting as `role`."""
@@ -461,34 +460,20 @@ class Launch:
 
     # -- what
 
-    def up_argv(self, *args: str, compose: Path | None = None, as_is: bool = False) -> list[str]:
-        """`telesocial up COMPOSE ARGS`.
-
-        Through `python -m tests.netns up` while `up`'s one-stack check refuses a
-        split stack (see `up_main` below); with UP_MODULE None or `as_is`, `telesocial
-        up` itself.
-        """
-        wrapper = self.UP_MODULE if not as_is else None
-        module = ["-m", wrapper, "up"] if wrapper else ["-m", "telesocial.cli", "up"]
-        return [PYTHON, *module, str(compose or self.compose), *args]
+    def up_argv(self, *args: str, compose: Path | None = None) -> list[str]:
+        """`telesocial up COMPOSE ARGS`."""
+        return [PYTHON, "-m", "telesocial.cli", "up", str(compose or self.compose), *args]
 
     def router(self) -> Proc:
         """The router, alone in its own `up` (no service), in the robot namespace."""
         argv = self.up_argv("--only", "", "--robot", self.robot, "--router-listen", self.endpoint())
         return self._start("router", "robot", "router", argv)
 
-    def services(
-        self, host: str, names: Iterable[str], compose: Path | None = None, as_is: bool = False
-    ) -> Proc:
+    def services(self, host: str, names: Iterable[str], compose: Path | None = None) -> Proc:
         """`up --no-router --connect <router> --only <names>` in `host`'s namespace
-        (of `compose`, default the stack's; `as_is`: `telesocial up` without the wrapper)."""
+        (of `compose`, default the stack's)."""
         argv = self.up_argv(
-            "--no-router",
-            *self.zenoh_flags(host),
-            "--only",
-            ",".join(names),
-            compose=compose,
-            as_is=as_is,
+            "--no-router", *self.zenoh_flags(host), "--only", ",".join(names), compose=compose
         )
         return self._start(f"up-{host}", host, host, argv)
 
@@ -520,36 +505,6 @@ class Launch:
 
 
 # ----------------------------------------------------------------- entry points
-
-
-def up_main(argv: list[str]) -> int:
-    """`telesocial up`, with its one-stack-per-robot check narrowed to what it starts.
-
-    `up` refuses to start when any service of its robot is alive where it connects
-    (launcher.find_stack): right for a second copy of a stack, wrong for a stack split
-    over hosts, where the robot's `up --only sim,safety,recorder` finds the router's
-    token and the compute box's `up --only perception,policy` finds the robot's
-    services. Here the check sees only the instances of the services this `up` starts
-    (and of the router when it embeds one), which still refuses a duplicate.
-    """
-    from telesocial import launcher
-    from telesocial.cli import main
-
-    parser = argparse.ArgumentParser(add_help=False)
-    parser.add_argument("--only", action="append")
-    parser.add_argument("--no-router", action="store_true")
-    ns, _ = parser.parse_known_args(argv)
-    mine = {n.strip() for v in ns.only or [] for n in v.split(",") if n.strip()}
-    if not ns.no_router:
-        mine.add(launcher.ROUTER_TOKEN)
-    find_stack = launcher.find_stack
-
-    def narrowed(endpoints: list[str], robot: str, timeout: float = 1.0) -> dict[str, list[str]]:
-        found = find_stack(endpoints, robot, timeout)
-        return {k: v for k, v in found.items() if ns.only is None or k in mine}
-
-    launcher.find_stack = narrowed  # type: ignore[assignment]
-    return main(["up", *argv])
 
 
 #: What the observer prints of each topic it watches (besides its key and arrival time).
@@ -649,11 +604,9 @@ def main(argv: list[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if command == "wire":
         return wire_main(*rest)
-    if command == "up":
-        return up_main(rest)
     if command == "observe":
         return observe_main(rest)
-    raise SystemExit(f"unknown command {command!r}: wire, up, observe")
+    raise SystemExit(f"unknown command {command!r}: wire, observe")
 
 
 if __name__ == "__main__":

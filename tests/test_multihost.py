@@ -160,7 +160,8 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     netns.sweep_stale()
     topology = netns.Topology(netns.tag())
     topology.up()
-    s = Stack(topology, netns.Launch(topology, ROBOT, compose), folder / "recordings")
+    launch = netns.Launch(topology, ROBOT, compose, folder / "secrets")
+    s = Stack(topology, launch, folder / "recordings")
     try:
         started = time.monotonic()
         s.router = s.launch.router()
@@ -294,30 +295,17 @@ EXTRA = """services:
 """
 
 
-class SplitStackRefused(Exception):
-    """`telesocial up` refused to start beside the other hosts' services."""
-
-
-@pytest.mark.xfail(
-    strict=True,
-    raises=SplitStackRefused,
-    reason="`telesocial up` refuses to join a split stack: launcher.find_stack counts every "
-    "live service of the robot (the router's token, the other host's services), not only "
-    "those this `up` starts; the tests run `up` through tests/netns.py's narrowed wrapper",
-)
-def test_telesocial_up_as_is_joins_a_split_stack(live: Stack, tmp_path: Path) -> None:
-    """A third host adds a service the stack does not run: nothing to refuse. When this
-    passes (XPASS fails, strict), set netns.Launch.UP_MODULE = None and drop the wrapper."""
+def test_telesocial_up_joins_a_split_stack(live: Stack, tmp_path: Path) -> None:
+    """A third host adds a service the stack does not run: nothing to refuse (the
+    one-stack check counts only the services an `up --no-router` starts)."""
     compose = tmp_path / "compose.yaml"
     compose.write_text(EXTRA)
-    up = live.launch.services("operator", ["extra"], compose=compose, as_is=True)
+    up = live.launch.services("operator", ["extra"], compose=compose)
     try:
         line = up.wait_for(r"extra +\| extra up|up +\| error: (.*)", timeout=30)[0]
     finally:
         up.stop(timeout=10)
-    if line.group(1) is not None:
-        assert "already running" in line.group(1), up.tail()  # any other error: a failure
-        raise SplitStackRefused(line.group(1))
+    assert line.group(1) is None, up.tail()
 
 
 # ------------------------------------------------------------------ 2. a bad link
