@@ -362,6 +362,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     setup_logging(ns.log_level or ("WARNING" if ns.command in quiet else None))
     try:
         return int(ns.func(ns) or 0)
+    except BrokenPipeError:
+        # The reader went away (`| head`): stop quietly, as cat does; stdout is closed,
+        # so point it at /dev/null or Python's exit flush complains once more.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (ConnectionError, TelesocialError, OSError) as exc:
         # One line a person reads, not a traceback: what failed and on what.
         # `--log-level DEBUG` shows the traceback too.
