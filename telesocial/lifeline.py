@@ -10,7 +10,7 @@ session) runs no cleanup code of its own:
 - Anywhere: the launcher holds the write end of a pipe whose read end every
   child inherits (`TELESOCIAL_LAUNCHER_FD`); the kernel closes the write end
   when the launcher dies however it dies, the read returns end-of-file, and
-  the child's Node stops as on SIGTERM; a child still there `GRACE_S` (1.5 s)
+  the child's Node stops as on SIGTERM; a child still there `GRACE_S` (1 s)
   later exits hard (`os._exit`), whatever its stop was waiting on (a service
   must be gone within 2 s of its launcher). Only a direct child of the launcher
   (`TELESOCIAL_LAUNCHER_PID`) watches: a grandchild that inherited the
@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 
 FD_ENV = "TELESOCIAL_LAUNCHER_FD"
 #: Seconds a child may take to stop once its launcher is gone, before it exits hard.
-GRACE_S = 1.5
+GRACE_S = 1.0
 PID_ENV = "TELESOCIAL_LAUNCHER_PID"
 _PR_SET_PDEATHSIG = 1
 
