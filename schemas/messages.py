@@ -87,6 +87,10 @@ class Twist(Message):
     artifact: Name = ""
     limits: list[Name] = []
     instance: Name = ""
+    #: On base/cmd_vel: the header stamp of the command it passes on (the policy's is
+    #: its tracks message's, which is the sensor frame's), None when there is none, so
+    #: a base command can be traced to the frame it acted on (bench/control_path.py).
+    acts_on: NonNegative | None = None
 
 
 class TargetSelection(Message):

@@ -86,6 +86,7 @@ def test_encode_is_compact_json_with_every_field() -> None:
         "artifact": "",
         "limits": [],
         "instance": "",
+        "acts_on": None,
     }
 
 

@@ -192,13 +192,37 @@ def test_a_loop_ticks_on_its_grid_and_counts_overruns_and_skipped_ticks() -> Non
         # The fourth tick takes 2.5 periods: it ends past two deadlines.
         fake.now += 0.25 if len(starts) == 4 else 0.01
 
-    loop = RateLoop("grid", 0.1, work, fake, clock=fake.clock)  # type: ignore[arg-type]
+    loop = RateLoop("grid", 0.1, work, fake, clock=fake.clock, sleep=fake.wait)  # type: ignore[arg-type]
     loop._run()  # on this thread: the fake time drives it
     # On the grid start + k·period; after the overrun it skips to the next future point
     # (0.6: 0.4 and 0.5 had passed) instead of bursting late ticks.
     assert starts == [0.0, 0.1, 0.2, 0.3, 0.6, 0.7, 0.8, 0.9]
     assert (loop.ticks, loop.overruns, loop.skipped, loop.errors) == (8, 1, 2, 0)
     assert loop.max_duration == pytest.approx(0.25)
+
+
+def test_a_nudge_ticks_at_once_and_moves_the_grid_there() -> None:
+    fake = _FakeTime(ticks=6)
+    starts: list[float] = []
+
+    def sleep(timeout: float) -> bool:
+        # A nudge comes 0.03 s into the second period, and one 0.005 s after that tick.
+        if round(fake.now, 9) in (0.1, 0.13) and len(starts) in (2, 3):
+            fake.now += 0.03 if len(starts) == 2 else 0.005
+            loop.nudge()
+            return True
+        return fake.wait(timeout)
+
+    def work() -> None:
+        starts.append(round(fake.now, 9))
+        fake.left -= 1
+
+    loop = RateLoop("grid", 0.1, work, fake, clock=fake.clock, min_gap=0.025, sleep=sleep)  # type: ignore[arg-type]
+    loop._run()
+    # 0.13: the nudge's tick, a period after it the grid goes on (0.23, 0.33 ...); the
+    # second nudge came 5 ms after a tick and waited for min_gap (0.155).
+    assert starts == [0.0, 0.1, 0.13, 0.155, 0.255, 0.355]
+    assert loop.nudged == 2
 
 
 def test_every_runs_on_its_own_thread_and_stops_with_the_node(zargs: ZenohArgs) -> None:

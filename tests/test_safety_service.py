@@ -107,3 +107,36 @@ def test_base_cmd_vel_at_20_hz_zeros_when_idle_and_estop_latches(router: str) ->
             assert not bad.ok and "unknown op" in bad.data["error"]
     finally:
         harness.close()
+
+
+def test_a_fresh_command_reaches_the_base_at_once_traced_to_its_stamp(router: str) -> None:
+    """Each policy command ticks safety when it arrives (the loop is nudged, its grid
+    moves there): the base command that passes it on names its stamp (`acts_on`), and
+    with commands at 10 Hz the output stays near 20 Hz, not 20 + 10."""
+    harness = Harness(router, "nudgebot").open()
+    args = ZenohArgs(mode="client", connect=[router], robot="nudgebot")
+    try:
+        with Node("tester", args, handle_signals=False, announce=False) as node:
+            base = node.subscribe("base/cmd_vel", capacity=4096)
+            time.sleep(0.5)
+            stamps = [1000.0 + i for i in range(20)]
+            base.inbox.drain()
+            started = time.monotonic()
+            for stamp in stamps:
+                node.publish(
+                    "policy/cmd_vel",
+                    Twist(header=Header(stamp=stamp), v=0.1, omega=0.0, source="policy"),
+                )
+                time.sleep(0.1)
+            elapsed = time.monotonic() - started
+            time.sleep(0.2)
+            out = [decode(raw.payload, Twist) for raw in base.inbox.drain()]
+            traced = {m.acts_on for m in out if m.acts_on is not None}
+            assert set(stamps) <= traced, sorted(set(stamps) - traced)
+            rate = sum(1 for m in out) / (elapsed + 0.2)
+            assert rate < 25 * LOADED, rate  # re-phased, not a second stream beside the grid
+            replies = node.query("node/safety/stats", {}, timeout=2.0)
+            loops = replies[0].data["loops"]
+            assert loops["safety"]["nudged"] >= len(stamps) // 2, loops
+    finally:
+        harness.close()

@@ -3,7 +3,11 @@
 Subscribes pilot/cmd_vel, policy/cmd_vel, perception/tracks, sensors/laser and
 safety/estop; publishes base/cmd_vel on its own 20 Hz timer every tick (zeros
 when idle: the base always hears from safety) and safety/status at 5 Hz and on
-every change; answers safety/control:
+every change. A fresh pilot or policy command ticks at once (`RateLoop.nudge`)
+and the 20 Hz grid starts again from there, so a command reaches the base when
+it arrives, not up to 50 ms later, and the output stays at 20 Hz while the
+commands keep pace (no sooner than `period / 4` after the last tick, whatever
+arrives; the ramps run on the real time between ticks). Answers safety/control:
 
     {"op": "status"}                               the limiter's state and counters
     {"op": "estop", "reason": ..., "origin": ...}  engage the latch (also: an EStop put)
@@ -115,11 +119,21 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     limiter = SafetyLimiter(config)
     service = SafetyService(node, limiter)
 
+    loops = []
+
+    def nudge() -> None:
+        if not config.tick_on_command:
+            return
+        for loop in loops:  # a command now ticks now (the module docstring)
+            loop.nudge()
+
     def on_pilot(twist: Twist) -> None:
-        limiter.on_pilot(twist, service.now())
+        if limiter.on_pilot(twist, service.now()):
+            nudge()
 
     def on_policy(twist: Twist) -> None:
-        limiter.on_policy(twist, service.now())
+        if limiter.on_policy(twist, service.now()):
+            nudge()
 
     def on_tracks(tracks: Tracks) -> None:
         limiter.on_tracks(tracks, service.now())
@@ -134,7 +148,6 @@ def start(node: Node, ns: argparse.Namespace) -> None:
     node.subscribe("sensors/laser", on_laser, capacity=2)
     node.subscribe("safety/estop", service.on_estop, capacity=64)
     node.queryable("safety/control", service.control)
-    loops = []
 
     def tick() -> None:
         service.tick()

@@ -16,6 +16,9 @@ demonstrates in. A real base sets its own in a --safety-config file.
                                      (ramp_time: the longest such ramp, from v_max)
     alpha                  2.5 rad/s² RobotLimits angular acceleration, both ways
     period                 0.05 s    the 20 Hz output timer (DESIGN: base/cmd_vel 20 Hz)
+    tick_on_command        true      a fresh command ticks at once and the timer starts again
+                                     there (a command waits for no timer; the rate stays 20 Hz
+                                     while commands keep pace); false: the timer alone
     max_dt                 0.2 s     a late tick may move at most this much time's worth of
                                      acceleration: a stalled timer must not allow a jump
     fresh_time             0.25 s    a command source counts for this long after its last
@@ -75,6 +78,7 @@ class SafetyConfig:
     decel: float = _BASE.decel
     alpha: float = _BASE.alpha
     period: float = 0.05
+    tick_on_command: bool = True
     max_dt: float = 0.2
     fresh_time: float = 0.25
     perception_timeout: float = 0.5

@@ -377,6 +377,7 @@ class SafetyLimiter:
             policy=winner.policy if winner is not None else "",
             artifact=winner.artifact if winner is not None else "",
             limits=list(self.reasons),
+            acts_on=winner.header.stamp if winner is not None else None,
         )
         return twist, self.status(stamp)
 
