@@ -327,6 +327,8 @@ def deviation(steps: int, caps: list[int], artifact: str | None) -> list[dict[st
 
 
 def main() -> int:
+    # Its own open router: no credentials, whatever ./.secrets holds (its services too).
+    os.environ["TELESOCIAL_SECRETS"] = "none"
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--swaps", type=int, default=200)
     parser.add_argument("--rate", type=float, default=10.0)

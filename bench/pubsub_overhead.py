@@ -16,6 +16,7 @@ import socket
 import statistics
 import threading
 import time
+from pathlib import Path
 
 import msgspec
 import zenoh
@@ -133,7 +134,8 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router_cfg = ZenohArgs(mode="router", connect=[], listen=[endpoint]).zenoh_config()
     router = zenoh.open(router_cfg)
-    args = ZenohArgs(mode="client", connect=[endpoint], robot="bench")
+    # An open router of its own: no credentials, whatever ./.secrets holds.
+    args = ZenohArgs(mode="client", connect=[endpoint], robot="bench", secrets=Path("none"))
     results: dict[str, dict[str, list[float]]] = {
         k: {"send": [], "lat": [], "rate": [], "burst_lost": []} for k in ("ours", "raw")
     }

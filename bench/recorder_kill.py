@@ -85,6 +85,8 @@ def one_round(node: Node, endpoint: str, folder: Path, rng: random.Random) -> tu
 
 
 def main() -> None:
+    # Its own open router: no credentials, whatever ./.secrets holds (its services too).
+    os.environ["TELESOCIAL_SECRETS"] = "none"
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=50)
     parser.add_argument("--seed", type=int, default=1)

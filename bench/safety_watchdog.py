@@ -252,6 +252,8 @@ def open_router(endpoint: str) -> zenoh.Session:
 
 
 def main() -> int:
+    # Its own open router: no credentials, whatever ./.secrets holds (its services too).
+    os.environ["TELESOCIAL_SECRETS"] = "none"
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=100)
     parser.add_argument("--accel", type=float, default=None, help="override SafetyConfig.accel")

@@ -122,7 +122,8 @@ class ZenohArgs:
         """A zenoh.Config: the file (if any) first, then the flags on top of it, then
         the credentials of `service` (None: a CLI tool; see `credentials`)."""
         config = zenoh.Config.from_file(str(self.config)) if self.config else zenoh.Config()
-        creds = self.credentials(service)
+        # A router checks credentials (router_config.py); it sends none of its own.
+        creds = None if self.mode == "router" else self.credentials(service)
         if creds is not None:
             user, password = creds
             config.insert_json5(
