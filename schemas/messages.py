@@ -221,6 +221,28 @@ class Feedback(Message):
     note: Text = ""
 
 
+class PolicyInput(Message):
+    """The image a painting policy (DBSoC, CONV) acted on at one tick, for a person to see.
+
+    The ternary image of services/policy/painting.py (0 nobody, 1 a person, 2 the
+    target), `size` × `size` pixels over the robot-frame extent given, row 0 at
+    `x_max` (ahead) and column 0 at `y_max` (left), packed four pixels a byte, the
+    first pixel in the two lowest bits, row-major, and base64-encoded: 1 KiB of
+    bytes for the 64 px default, so a console can draw it at a few hertz.
+    """
+
+    header: Header
+    policy: Name
+    size: Annotated[int, msgspec.Meta(ge=1, le=512)]
+    x_min: Finite
+    x_max: Finite
+    y_min: Finite
+    y_max: Finite
+    #: base64 of ceil(size² / 4) bytes; 512 px at most.
+    pixels: Annotated[str, msgspec.Meta(max_length=87384)]
+    artifact: Name = ""
+
+
 class Pose(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     x: Finite
     y: Finite
@@ -272,6 +294,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         TargetSelection,
         Tracks,
         PolicyStatus,
+        PolicyInput,
         SafetyStatus,
         EStop,
         TrialEvent,

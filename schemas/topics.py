@@ -26,6 +26,7 @@ from schemas.messages import (
     Feedback,
     Message,
     Odometry,
+    PolicyInput,
     PolicyStatus,
     SafetyStatus,
     SimTruth,
@@ -170,6 +171,15 @@ TOPICS: dict[str, Topic] = {
             "the active policy",
             kind="state",
             put_by=("policy",),
+        ),
+        Topic(
+            "policy/input",
+            PolicyInput,
+            SENSOR,
+            "5 Hz when painting",
+            "the active policy's painted input image (DBSoC, CONV)",
+            put_by=("policy",),
+            read_by=(),
         ),
         Topic(
             "safety/estop",

@@ -9,6 +9,8 @@ build, made on first `telesocial up`:
     router/router.json5 a router config for the compose router container
     tls/ca.pem, ca.key  a self-signed CA, made on first use of a non-loopback listener
     tls/router.pem, router.key  the router's certificate, signed by that CA
+    tls/console.pem, console.key  the web console's, signed by the same CA (made when
+                        the console listens off loopback: services/console)
 
 To bring your own certificates, put your CA's `ca.pem` and the router's
 `router.pem`/`router.key` (PEM, the key in PKCS#8) in `tls/` before the first
@@ -36,8 +38,13 @@ DEFAULT_DIR = ".secrets"
 #: `--secrets none` ($TELESOCIAL_SECRETS=none): no secrets, connect without credentials
 #: (an open router: `telesocial up --no-auth`, a bare zenohd).
 NONE = "none"
-#: One user per role on first start, named after it.
-DEFAULT_USERS = (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)
+#: The users made on first start: one per role, named after it, and the web console
+#: (services/console), a service that acts for the people logged in to it and so holds
+#: the operator's rights; it checks each person's own role before it acts for them.
+DEFAULT_USERS: dict[str, str] = {
+    **{role: role for role in (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)},
+    "console": "operator",
+}
 
 
 class SecretsError(TelesocialError, ValueError):
@@ -121,12 +128,18 @@ class Secrets:
         _write_private(self.users_file, json.dumps(body, indent=2) + "\n")
 
     def ensure(self) -> bool:
-        """Make users.json with one user per role if there is none; True if made."""
+        """Make users.json with the DEFAULT_USERS if there is none, or add those of them
+        it lacks (a directory made before a service was added: the console); True if
+        anything was written. Existing users, their roles and passwords stay as they are.
+        """
         if self.none:
             raise SecretsError("authentication needs a secrets directory, not --secrets none")
-        if self.exists():
+        users = self.users() if self.exists() else {}
+        missing = {n: r for n, r in DEFAULT_USERS.items() if n not in users}
+        if not missing:
             return False
-        self._save({n: User(n, n, new_password()) for n in DEFAULT_USERS})
+        users.update({n: User(n, r, new_password()) for n, r in missing.items()})
+        self._save(users)
         return True
 
     def password_of(self, name: str) -> str | None:
@@ -189,6 +202,27 @@ class Secrets:
         make_certificates(self.tls_dir, names)
         return True
 
+    def server_cert(self, name: str) -> tuple[Path, Path]:
+        return self.tls_dir / f"{name}.pem", self.tls_dir / f"{name}.key"
+
+    def ensure_server_cert(self, name: str, names: list[str]) -> tuple[Path, Path]:
+        """`tls/NAME.pem` and `NAME.key`, a server certificate for `names` signed by the
+        stack's CA (made first if there is none), so a browser or client that trusts
+        `ca.pem` trusts this server too. Files already there are used as they are."""
+        cert, key = self.server_cert(name)
+        if cert.is_file() and key.is_file():
+            return cert, key
+        ca_key_file = self.tls_dir / "ca.key"
+        if not (self.ca_file.is_file() and ca_key_file.is_file()):
+            if self.ca_file.is_file():
+                raise SecretsError(
+                    f"{self.ca_file} has no ca.key beside it to sign a {name} certificate: "
+                    f"put {cert.name} and {key.name} (PEM, PKCS#8 key) in {self.tls_dir}"
+                )
+            make_certificates(self.tls_dir, names)
+        issue_certificate(self.tls_dir, name, names)
+        return cert, key
+
 
 def _interface_addresses() -> set[str]:
     """Every address of this machine's interfaces (`ip -o addr`), where `ip` is there."""
@@ -219,7 +253,7 @@ def make_certificates(directory: Path, names: list[str], days: int = 3650) -> No
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    from cryptography.x509.oid import NameOID
 
     now = datetime.datetime.now(datetime.UTC)
     ca_key = ec.generate_private_key(ec.SECP256R1())
@@ -249,17 +283,38 @@ def make_certificates(directory: Path, names: list[str], days: int = 3650) -> No
         )
         .sign(ca_key, hashes.SHA256())
     )
+    pkcs8 = serialization.PrivateFormat.PKCS8
+    pem = serialization.Encoding.PEM
+    key_pem = ca_key.private_bytes(pem, pkcs8, serialization.NoEncryption()).decode()
+    _write_private(directory / "ca.key", key_pem)
+    (directory / "ca.pem").write_bytes(ca.public_bytes(pem))
+    issue_certificate(directory, "router", names, days)
+
+
+def issue_certificate(directory: Path, name: str, names: list[str], days: int = 3650) -> None:
+    """`NAME.pem`/`NAME.key` in `directory`: a server certificate for `names` (SANs),
+    signed by the CA there (`ca.pem`, `ca.key`)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    ca = x509.load_pem_x509_certificate((directory / "ca.pem").read_bytes())
+    ca_key = serialization.load_pem_private_key((directory / "ca.key").read_bytes(), None)
+    if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
+        raise SecretsError(f"{directory / 'ca.key'}: not the EC key this code signs with")
+    now = datetime.datetime.now(datetime.UTC)
     sans: list[x509.GeneralName] = []
-    for name in names:
+    for host in names:
         try:
-            sans.append(x509.IPAddress(ipaddress.ip_address(name)))
+            sans.append(x509.IPAddress(ipaddress.ip_address(host)))
         except ValueError:
-            sans.append(x509.DNSName(name))
+            sans.append(x509.DNSName(host))
     key = ec.generate_private_key(ec.SECP256R1())
     cert = (
         x509.CertificateBuilder()
-        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "telesocial router")]))
-        .issuer_name(ca_name)
+        .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"telesocial {name}")]))
+        .issuer_name(ca.subject)
         .public_key(key.public_key())
         .serial_number(x509.random_serial_number())
         .not_valid_before(now - datetime.timedelta(minutes=5))
@@ -269,9 +324,7 @@ def make_certificates(directory: Path, names: list[str], days: int = 3650) -> No
         .sign(ca_key, hashes.SHA256())
     )
     pkcs8 = serialization.PrivateFormat.PKCS8
-    none = serialization.NoEncryption()
     pem = serialization.Encoding.PEM
-    _write_private(directory / "ca.key", ca_key.private_bytes(pem, pkcs8, none).decode())
-    _write_private(directory / "router.key", key.private_bytes(pem, pkcs8, none).decode())
-    (directory / "ca.pem").write_bytes(ca.public_bytes(pem))
-    (directory / "router.pem").write_bytes(cert.public_bytes(pem))
+    key_pem = key.private_bytes(pem, pkcs8, serialization.NoEncryption()).decode()
+    _write_private(directory / f"{name}.key", key_pem)
+    (directory / f"{name}.pem").write_bytes(cert.public_bytes(pem))

@@ -13,7 +13,7 @@ import pytest
 from schemas.topics import ANSWERED_BY, TOPICS
 from telesocial.access import HUMAN_ROLES, ROLES, SERVICE_ROLES, acl_config, grants_of, may
 from telesocial.router_config import ListenError, check_listeners, router_settings
-from telesocial.secrets import Secrets, SecretsError
+from telesocial.secrets import DEFAULT_USERS, Secrets, SecretsError
 from telesocial.zenoh_config import ZenohArgs, refusal
 from tests.helpers import free_port
 
@@ -123,7 +123,7 @@ def test_secrets_are_made_once_private_and_rotate(tmp_path: Path) -> None:
     dictionary = store.write_dictionary()
     assert stat.S_IMODE(dictionary.stat().st_mode) == 0o600
     lines = dictionary.read_text().splitlines()
-    assert f"operator:{store.password_of('operator')}" in lines and len(lines) == len(ROLES)
+    assert f"operator:{store.password_of('operator')}" in lines and len(lines) == len(DEFAULT_USERS)
 
 
 def test_malformed_or_missing_secrets_are_clear_errors(tmp_path: Path) -> None:
@@ -208,3 +208,29 @@ def test_refusal_tells_a_refused_login_from_no_router() -> None:
         assert said is not None and "refused user 'operator'" in said
         said = refusal([f"tcp/127.0.0.1:{port}"], None)
         assert said is not None and "needs a user and password" in said
+
+
+def test_ensure_adds_the_default_users_an_older_directory_lacks(tmp_path: Path) -> None:
+    """A .secrets made before the console existed gets its user; nobody else changes."""
+    store = Secrets(tmp_path / "s")
+    store.ensure()
+    before = store.users()
+    store.remove("console")
+    assert store.ensure() and not store.ensure()
+    after = store.users()
+    assert after["console"].role == "operator"
+    assert {n: u for n, u in after.items() if n != "console"} == {
+        n: u for n, u in before.items() if n != "console"
+    }
+
+
+def test_a_server_certificate_is_signed_by_the_stacks_ca(tmp_path: Path) -> None:
+    from cryptography import x509
+
+    store = Secrets(tmp_path / "s")
+    cert, key = store.ensure_server_cert("console", ["localhost", "10.0.0.7"])
+    assert cert.is_file() and stat.S_IMODE(key.stat().st_mode) == 0o600
+    ca = x509.load_pem_x509_certificate(store.ca_file.read_bytes())
+    mine = x509.load_pem_x509_certificate(cert.read_bytes())
+    mine.verify_directly_issued_by(ca)
+    assert store.ensure_server_cert("console", ["other"]) == (cert, key)

@@ -177,7 +177,8 @@ def _crowded_model() -> TopModel:
             stats["subscriptions"] = {k: {"rejected": 0, "dropped": 0} for k in TOPICS}
         model.on_node_stats(name, stats)
     for i, key in enumerate(TOPICS):
-        if i % 3:  # a third of the topics silent
+        # A third of the topics silent, the e-stop among them (never pressed).
+        if i % 3 and key != "safety/estop":
             model.on_sample(f"r/{key}", b"{}", received=99.5)
     return model
 

@@ -4,7 +4,9 @@ Acts on every `perception/tracks` message (no timer: the control path is
 event-driven) and publishes `policy/cmd_vel` stamped with the policy name and
 artifact hash (the header stamp is the tracks message's), the shadow's command
 on `policy/shadow/cmd_vel`, `policy/status` at 1 Hz and on every change, and
-each swap / fallback / failure as a `trial/event`. The state machine is
+each swap / fallback / failure as a `trial/event`, and, while the active policy
+paints its input (DBSoC, CONV), that image on `policy/input` at 5 Hz
+(input_view.py). The state machine is
 `switcher.PolicySwitcher`; this module only wires it to Zenoh.
 
 `policy/control` (JSON request in the query payload, JSON reply; the full
@@ -43,6 +45,7 @@ import numpy as np
 from schemas.messages import Header, Tracks
 from services.policy.base import Policy
 from services.policy.catalog import LoadError, Spec, catalog, identify, load_policy, parse_spec
+from services.policy.input_view import InputView
 from services.policy.registry import create
 from services.policy.switcher import BusyError, PolicySwitcher, SwitcherConfig, ValidationError
 from telesocial.config import ConfigError, load_file
@@ -172,11 +175,16 @@ class PolicyService:
             self.switcher.last_error = error
             self.switcher.errors += 1
         self._lock = threading.Lock()
+        self.input_view = InputView()
 
     def on_tracks(self, tracks: Tracks) -> None:
         out = self.switcher.tick(tracks)
         with self._lock:
             self.node.publish("policy/cmd_vel", out.command)
+            # After the command: the image is for people, never ahead of the base.
+            shown = self.input_view.message(self.switcher.active, tracks)
+            if shown is not None:
+                self.node.publish("policy/input", shown)
             if out.shadow is not None:
                 self.node.publish("policy/shadow/cmd_vel", out.shadow)
             for event in out.events:
