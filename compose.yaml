@@ -100,6 +100,22 @@ services:
     command: ["python", "-m", "services.recorder", "--dir", "recordings"]
     volumes: ["./recordings:/app/recordings", "./.secrets:/secrets:ro"]
 
+  # The web console: watch, steer and judge the robot from a browser. `telesocial up`:
+  # http://127.0.0.1:8080/, log in with a user of ./.secrets. Off loopback (in Docker the
+  # published port reaches the container's own address: TELESOCIAL_CONSOLE_LISTEN=
+  # 0.0.0.0:8080 docker compose up) it serves HTTPS only, with a certificate of the
+  # stack's CA (README, "Console"). It logs in to Zenoh as its own user, `console`
+  # (role operator), and checks each person's own role before it acts for them.
+  console:
+    <<: *service
+    command:
+      - python
+      - -m
+      - services.console
+      - --listen
+      - ${TELESOCIAL_CONSOLE_LISTEN:-127.0.0.1:8080}
+    ports: ["8080:8080"]
+
   # Adding a service takes three lines (tests/test_compose_file.py checks that
   # services/<name> exists and that the shared part is there):
   #
