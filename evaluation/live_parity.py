@@ -77,6 +77,8 @@ def live_compose(workdir: Path, task: str, seed: int, speed: float) -> Path:
         *["python", "-m", "services.recorder", "--dir", str(workdir / "recordings")],
         *["--name", f"live-{task}-{seed}", "--rotate-size", "0", "--rotate-seconds", "0"],
     ]
+    # The web console watches; it is not part of what live and lockstep compare.
+    services.pop("console", None)
     data.pop("x-telesocial-service", None)
     (workdir / "models").unlink(missing_ok=True)
     (workdir / "models").symlink_to(ROOT / "models", target_is_directory=True)
