@@ -224,3 +224,9 @@ def test_listen_addresses() -> None:
             parse_listen(bad)
     assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
     assert not is_loopback("0.0.0.0") and not is_loopback("10.1.2.3")
+
+
+def test_an_exposed_console_without_logins_refuses_to_start() -> None:
+    from services.console.__main__ import main
+
+    assert main(["--listen", "0.0.0.0:18080", "--secrets", "none"]) == 2
