@@ -245,6 +245,9 @@ ANSWERED_BY: dict[str, str] = {
     "recorder/control": "recorder",
     "safety/control": "safety",
     "sim/control": "sim",
+    # `telesocial replay` (telesocial/replay.py) plays recorded sensors back as the robot
+    # side would send them, so it logs in with the robot side's role and answers as it.
+    "replay/control": "sim",
 }
 QUERYABLES = tuple(ANSWERED_BY)
 ALIVE = "alive"

@@ -17,6 +17,15 @@ Roles:
 - `monitor`: reads everything;
 - `launcher`: `telesocial up --no-router` looking for a running stack (liveliness only).
 
+Services that are not roles of their own (`SERVICE_USERS`) log in as a user of
+their name with an existing role: `foxglove` (the live viewer) reads as
+`monitor`, `ros2` (the ROS 2 bridge) is the robot side, `sim`. Each may be
+alive as itself and answer its own stats besides its role's grants. The ROS 2
+bridge also needs keys outside the robot prefix, where rmw_zenoh puts ROS 2
+topics (`<domain>/...`) and their liveliness (`@ros2_lv/<domain>/...`): the
+`sim` role is granted those of one ROS domain (`ros2_keys`), nothing else
+outside the robot.
+
 What Zenoh does with a denied operation, and so what a user sees: a denied
 put is dropped without a word, a denied query gets no reply, a denied
 subscriber receives nothing. Sessions opened inside the router's own process
@@ -26,6 +35,7 @@ router process.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,6 +46,25 @@ SERVICE_ROLES = ("sim", "perception", "policy", "safety", "recorder")
 HUMAN_ROLES = ("operator", "visitor", "monitor")
 LAUNCHER_ROLE = "launcher"
 ROLES = (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)
+#: Services that log in with another role (their user is named after the service):
+#: they may be alive as themselves and answer their own stats, as a service role may.
+SERVICE_USERS: dict[str, str] = {"foxglove": "monitor", "ros2": "sim"}
+#: Users `telesocial up` makes besides one per role: `telesocial replay` plays recorded
+#: sensors and odometry back as the robot side, so its user has the robot's role.
+TOOL_USERS: dict[str, str] = {"replay": "sim"}
+#: The role that may use the keys of a ROS 2 domain (rmw_zenoh's, outside the robot).
+ROS2_ROLE = "sim"
+ROS_DOMAIN_ENV = "ROS_DOMAIN_ID"
+#: Every message kind the ROS 2 bridge exchanges on ROS keys, both ways: its own
+#: publishers, subscribers and liveliness tokens, and those of ROS 2 nodes.
+ROS2_MESSAGES = (
+    "put",
+    "declare_subscriber",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+    "reply",
+)
 #: The roles that read every topic (and see every service's stats and liveliness).
 READERS = ("recorder", "operator", "visitor", "monitor")
 #: The suffix under which zenoh-ext's advanced publisher and subscriber of a state
@@ -124,12 +153,30 @@ def grants_of(role: str) -> Grants:
     if role in SERVICE_ROLES:
         g.token.add(f"{ALIVE}/{role}/*")
         g.answer.add(NODE_STATS.format(service=role))
+    for service, its_role in SERVICE_USERS.items():
+        if role == its_role:
+            g.token.add(f"{ALIVE}/{service}/*")
+            g.answer.add(NODE_STATS.format(service=service))
     for name, service in ANSWERED_BY.items():
         if role == service:
             g.answer.add(name)
         if role == "operator":
             g.query.add(name)
     return g
+
+
+def ros_domain() -> int:
+    """The ROS 2 domain id the bridge and the router's rules use ($ROS_DOMAIN_ID, default 0)."""
+    raw = os.environ.get(ROS_DOMAIN_ENV, "0") or "0"
+    if not raw.isdigit() or int(raw) > 232:  # ROS 2's documented range
+        raise ValueError(f"${ROS_DOMAIN_ENV} must be an integer in 0..232, not {raw!r}")
+    return int(raw)
+
+
+def ros2_keys(domain: int) -> list[str]:
+    """The absolute key expressions of one ROS 2 domain under rmw_zenoh: its topics and
+    its graph's liveliness tokens (`@` chunks match only by name, so that one is named)."""
+    return [f"{domain}/**", f"@ros2_lv/{domain}/**"]
 
 
 def may(role: str | None, operation: str, key: str) -> bool:
@@ -163,10 +210,12 @@ def _rule_keys(role: str, operation: str, which: str) -> set[str]:
     return set(grants) | {q for q in asked if any(_intersects(q, k) for k in grants)}
 
 
-def acl_config(robot: str, users: Mapping[str, str]) -> dict[str, Any]:
+def acl_config(robot: str, users: Mapping[str, str], domain: int | None = None) -> dict[str, Any]:
     """The router's `access_control` section: deny by default, one subject per role
     that has users (`users`: user name -> role), one rule per role, operation,
-    flow and key set."""
+    flow and key set; and one rule for the ROS 2 role on ROS domain `domain`'s keys
+    (default `ros_domain()`)."""
+    domain = ros_domain() if domain is None else domain
     by_role: dict[str, list[str]] = {}
     for user, role in sorted(users.items()):
         if role not in ROLES:
@@ -197,6 +246,18 @@ def acl_config(robot: str, users: Mapping[str, str]) -> dict[str, Any]:
                         }
                     )
                     ids.append(rule_id)
+        if role == ROS2_ROLE:
+            rule_id = f"{role}:ros2-domain-{domain}"
+            rules.append(
+                {
+                    "id": rule_id,
+                    "permission": "allow",
+                    "flows": ["ingress", "egress"],
+                    "messages": list(ROS2_MESSAGES),
+                    "key_exprs": ros2_keys(domain),
+                }
+            )
+            ids.append(rule_id)
         policies.append({"id": role, "rules": ids, "subjects": [role]})
     return {
         "enabled": True,

@@ -238,6 +238,13 @@ DEFERRED: tuple[Deferred, ...] = (
         "relevance_main",
     ),
     Deferred(
+        "replay",
+        "play a recording back on its keys at its pace (pause/seek: replay/control)",
+        "telesocial.replay_cli",
+        "add_replay_args",
+        "replay_main",
+    ),
+    Deferred(
         "render",
         "draw a recording top-down to MP4 or GIF",
         "evaluation.render",
@@ -358,7 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         sub.choices[ns.command].error(f"unrecognized arguments: {' '.join(rest)}")
     # Tools a person reads print their own lines; INFO logs would say each thing twice.
-    quiet = ("top", "echo", "estop", "feedback", "policy", "record", "recover")
+    quiet = ("top", "echo", "estop", "feedback", "policy", "record", "recover", "replay")
     setup_logging(ns.log_level or ("WARNING" if ns.command in quiet else None))
     try:
         return int(ns.func(ns) or 0)

@@ -152,6 +152,16 @@ class Publisher(Generic[M]):
             self._zenoh.put(payload)
             self.sent += 1
 
+    def put_encoded(self, payload: bytes) -> None:
+        """Put bytes already encoded as this topic's type, header untouched: a recorded
+        message played back (telesocial/replay.py) keeps its stamp and sequence number."""
+        with self._lock:
+            if self._closed:
+                self.discarded += 1
+                return
+            self._zenoh.put(payload)
+            self.sent += 1
+
     def stats(self) -> dict[str, int]:
         return {"sent": self.sent, "rejected": self.rejected, "discarded": self.discarded}
 

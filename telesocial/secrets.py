@@ -28,7 +28,14 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from telesocial.access import HUMAN_ROLES, LAUNCHER_ROLE, ROLES, SERVICE_ROLES
+from telesocial.access import (
+    HUMAN_ROLES,
+    LAUNCHER_ROLE,
+    ROLES,
+    SERVICE_ROLES,
+    SERVICE_USERS,
+    TOOL_USERS,
+)
 from telesocial.errors import TelesocialError
 
 SECRETS_ENV = "TELESOCIAL_SECRETS"
@@ -36,8 +43,13 @@ DEFAULT_DIR = ".secrets"
 #: `--secrets none` ($TELESOCIAL_SECRETS=none): no secrets, connect without credentials
 #: (an open router: `telesocial up --no-auth`, a bare zenohd).
 NONE = "none"
-#: One user per role on first start, named after it.
-DEFAULT_USERS = (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)
+#: The users made on first start (name -> role): one per role, named after it, and
+#: one per service or tool that logs in with another role (telesocial/access.py).
+DEFAULT_USERS: dict[str, str] = {
+    **{role: role for role in (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)},
+    **SERVICE_USERS,
+    **TOOL_USERS,
+}
 
 
 class SecretsError(TelesocialError, ValueError):
@@ -126,7 +138,7 @@ class Secrets:
             raise SecretsError("authentication needs a secrets directory, not --secrets none")
         if self.exists():
             return False
-        self._save({n: User(n, n, new_password()) for n in DEFAULT_USERS})
+        self._save({n: User(n, r, new_password()) for n, r in DEFAULT_USERS.items()})
         return True
 
     def password_of(self, name: str) -> str | None:

@@ -13,7 +13,7 @@ import pytest
 from schemas.topics import ANSWERED_BY, TOPICS
 from telesocial.access import HUMAN_ROLES, ROLES, SERVICE_ROLES, acl_config, grants_of, may
 from telesocial.router_config import ListenError, check_listeners, router_settings
-from telesocial.secrets import Secrets, SecretsError
+from telesocial.secrets import DEFAULT_USERS, Secrets, SecretsError
 from telesocial.zenoh_config import ZenohArgs, refusal
 from tests.helpers import free_port
 
@@ -74,7 +74,11 @@ def test_acl_is_deny_by_default_with_one_subject_per_role_in_use() -> None:
         "visitor": ["ana", "bob"],
     }
     assert all(r["permission"] == "allow" for r in acl["rules"])
-    assert all(k.startswith("r1/") for r in acl["rules"] for k in r["key_exprs"])
+    robot_rules = [r for r in acl["rules"] if ":ros2-domain-" not in r["id"]]
+    assert all(k.startswith("r1/") for r in robot_rules for k in r["key_exprs"])
+    # Outside the robot, only the robot side's role, on one ROS 2 domain's keys (the bridge).
+    outside = {r["id"]: r["key_exprs"] for r in acl["rules"] if r not in robot_rules}
+    assert outside == {"sim:ros2-domain-0": ["0/**", "@ros2_lv/0/**"]}
     ids = {r["id"] for r in acl["rules"]}
     assert all(set(p["rules"]) <= ids for p in acl["policies"])
     puts = [r for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]]
@@ -123,7 +127,7 @@ def test_secrets_are_made_once_private_and_rotate(tmp_path: Path) -> None:
     dictionary = store.write_dictionary()
     assert stat.S_IMODE(dictionary.stat().st_mode) == 0o600
     lines = dictionary.read_text().splitlines()
-    assert f"operator:{store.password_of('operator')}" in lines and len(lines) == len(ROLES)
+    assert f"operator:{store.password_of('operator')}" in lines and len(lines) == len(DEFAULT_USERS)
 
 
 def test_malformed_or_missing_secrets_are_clear_errors(tmp_path: Path) -> None:

@@ -47,7 +47,13 @@ DESIGN_TOPICS: dict[str, type[Message]] = {
 }
 #: DESIGN.md: the topics that carry state rather than a stream.
 DESIGN_STATE = {"pilot/target", "policy/status", "safety/status", "clock"}
-DESIGN_QUERYABLES = {"policy/control", "recorder/control", "safety/control", "sim/control"}
+DESIGN_QUERYABLES = {
+    "policy/control",
+    "recorder/control",
+    "safety/control",
+    "sim/control",
+    "replay/control",
+}
 #: DESIGN.md: "commands (`*/cmd_vel`, `safety/estop`) at priority REAL_TIME with express".
 COMMAND_PATTERNS = ("robot/*/cmd_vel", "robot/safety/estop")
 
