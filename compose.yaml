@@ -100,6 +100,13 @@ services:
     command: ["python", "-m", "services.recorder", "--dir", "recordings"]
     volumes: ["./recordings:/app/recordings", "./.secrets:/secrets:ro"]
 
+  # The robot live in the Foxglove app: every topic as a JSON channel and a top-down
+  # 3D scene, read-only (user foxglove, role monitor), on ws://127.0.0.1:8765. Loopback
+  # only (the protocol has no authentication): reach it over an SSH tunnel.
+  foxglove:
+    <<: *service
+    command: ["python", "-m", "services.foxglove"]
+
   # Adding a service takes three lines (tests/test_compose_file.py checks that
   # services/<name> exists and that the shared part is there):
   #

@@ -38,10 +38,13 @@ from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType, Writer
 
 from schemas.codec import decode, encode, json_schema_bytes, type_for
 from schemas.errors import SchemaError, TelesocialError
-from schemas.messages import Message
+from schemas.messages import MESSAGE_TYPES, Message
 from schemas.topics import DEFAULT_ROBOT, TOPICS, validate_robot
 
 PROFILE = "telesocial"
+#: The message (and schema) encoding of view channels (`McapWriter.write_view`),
+#: which readers of telesocial messages pass over.
+VIEW_ENCODING = "protobuf"
 #: The name of the metadata record every file starts with (robot prefix and the
 #: caller's metadata).
 METADATA_NAME = "telesocial"
@@ -277,6 +280,45 @@ class McapWriter:
             _check_ns(publish_time_ns, "publish_time_ns"),
             _check_sequence(sequence),
             message_encoding,
+        )
+
+    def write_view(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_data: bytes,
+        data: bytes,
+        *,
+        log_time_ns: int,
+        publish_time_ns: int,
+    ) -> None:
+        """Write a protobuf message of a viewer's well-known schema (e.g. a Foxglove
+        `foxglove.SceneUpdate` on `viz/scene`, beside the JSON channels it is drawn
+        from), `schema_data` its FileDescriptorSet. Viewers read it; telesocial's
+        readers pass over such channels (`VIEW_ENCODING`): they are views of
+        other topics, neither data to train on nor bad records."""
+        if not schema_name or schema_name in MESSAGE_TYPES:
+            raise ValueError(f"a view's schema must not be a telesocial type: {schema_name!r}")
+        with self._lock:
+            self._check_open()
+            if schema_name not in self._schemas:
+                record = Schema(id=0, name=schema_name, encoding=VIEW_ENCODING, data=schema_data)
+                size = _record_size(record)
+                if self._strict and self._pending and self._pending + size > self._chunk_size:
+                    self._writer.flush()
+                    self._pending = 0
+                self._schemas[schema_name] = self._writer.register_schema(
+                    name=schema_name, encoding=VIEW_ENCODING, data=schema_data
+                )
+                self._pending += size
+        self._add(
+            topic,
+            schema_name,
+            bytes(data),
+            _check_ns(log_time_ns, "log_time_ns"),
+            _check_ns(publish_time_ns, "publish_time_ns"),
+            None,
+            VIEW_ENCODING,
         )
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -736,6 +778,8 @@ def _channel_filter(topics: Iterable[str] | None, robot: str | None) -> Callable
     wanted = None if topics is None else frozenset([topics] if isinstance(topics, str) else topics)
 
     def keep(channel: Channel) -> bool:
+        if channel.message_encoding == VIEW_ENCODING:
+            return False  # a viewer's scene, drawn from other channels: not ours to decode
         channel_robot, relative = channel_names(channel)
         if robot is not None and channel_robot != robot:
             return False

@@ -26,6 +26,13 @@ Choices, and why:
 - **Rotation.** By size (`rotate_bytes`) and age (`rotate_seconds`), always
   between two messages: each message is in exactly one part. Parts are
   `NAME-000.mcap`, `NAME-001.mcap`, ...
+- **A scene for Foxglove.** After each `perception/tracks` sample, a
+  `foxglove.SceneUpdate` (protobuf, telesocial/scene.py: the robot, tracks,
+  target, detections, the expert's goal) is written on `viz/scene`, so a
+  recording opens in Foxglove with a 3D panel ready. It is drawn from the
+  recorded samples that decode (a bad one is recorded, never drawn), it is
+  not counted among the recorded messages (`counts`), and telesocial's readers
+  pass over it (schemas/mcap_io.py VIEW_ENCODING). `scene=False` turns it off.
 - **Drops.** A sample that finds the write queue full is dropped and counted
   per key; the service adds the drops of its subscription inbox. Whenever the
   counts change, a TrialEvent of kind "recorder.drops" is written on the
@@ -49,12 +56,13 @@ from typing import IO, Any, Protocol
 
 import msgspec
 
-from schemas.codec import encode, type_for
+from schemas.codec import decode, encode, type_for
 from schemas.errors import SchemaError
 from schemas.mcap_io import Compression, McapWriter
 from schemas.messages import Header, TrialEvent
 from schemas.topics import DEFAULT_ROBOT, TOPICS, validate_robot
 from telesocial.errors import TelesocialError
+from telesocial.scene import INPUTS, SCENE_TOPIC, SCHEMA_NAME, SceneBuilder, schema_data
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +113,8 @@ class RecorderConfig:
     fsync: bool = False
     #: Samples waiting for the writer thread before new ones are dropped.
     queue_capacity: int = 65536
+    #: Write the `viz/scene` Foxglove scene after each tracks message.
+    scene: bool = True
 
     def __post_init__(self) -> None:
         validate_robot(self.robot)
@@ -254,6 +264,8 @@ class Recording:
         self._drops_written = 0
         self._kinds: dict[str, _ChannelKind] = {}
         self._prefix = f"{config.robot}/"
+        self._scene = SceneBuilder() if config.scene else None
+        self._scene_schema = schema_data() if config.scene else b""
         config.directory.mkdir(parents=True, exist_ok=True)
         self.file = self._open_part()
 
@@ -276,6 +288,26 @@ class Recording:
         self.counts[relative] = self.counts.get(relative, 0) + 1
         if self.file.unflushed_since is None:
             self.file.unflushed_since = now
+        if self._scene is not None and relative in INPUTS:
+            self._draw(relative, sample.payload, log_ns)
+
+    def _draw(self, relative: str, payload: bytes, log_ns: int) -> None:
+        """Take a scene input; after tracks, write the scene at their log time."""
+        assert self._scene is not None
+        try:
+            message = decode(payload, TOPICS[relative].type)
+        except SchemaError:
+            return  # recorded as received above; a bad message is not drawn
+        self._scene.update(relative, message)
+        if relative == "perception/tracks":
+            self.file.writer.write_view(
+                SCENE_TOPIC,
+                SCHEMA_NAME,
+                self._scene_schema,
+                self._scene.encode(message.header.stamp),
+                log_time_ns=log_ns,
+                publish_time_ns=_publish_ns(payload, log_ns),
+            )
 
     def due(self, now: float) -> bool:
         """Whether the chunk in progress has waited its `flush_seconds`."""
