@@ -152,6 +152,13 @@ class Publisher(Generic[M]):
             self._zenoh.put(payload)
             self.sent += 1
 
+    def matched(self) -> bool | None:
+        """Whether a subscriber matches this key now (None: a state topic's advanced
+        publisher, which does not say). Zenoh drops puts made before a subscriber's
+        declaration has reached the publisher, so a replay waits for this first."""
+        status = getattr(self._zenoh, "matching_status", None)
+        return None if status is None else bool(status.matching)
+
     def put_encoded(self, payload: bytes) -> None:
         """Put bytes already encoded as this topic's type, header untouched: a recorded
         message played back (telesocial/replay.py) keeps its stamp and sequence number."""

@@ -16,6 +16,7 @@ import argparse
 import json
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,12 @@ def add_replay_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--end", type=float, default=None, help="s from the first message")
     parser.add_argument(
         "--from-robot", default=None, help="the recorded robot to play (a file of several)"
+    )
+    parser.add_argument(
+        "--match-timeout",
+        type=float,
+        default=2.0,
+        help="s to wait for subscribers to match each topic before playing (2)",
     )
     parser.add_argument("--json", action="store_true", help="the final status as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -120,9 +127,18 @@ def replay_main(ns: argparse.Namespace) -> int:
                 f"{ns.robot!r}, {player.duration:.2f} s at {ns.speed:g}x",
                 file=sys.stderr,
             )
-        # Publishers first: a subscriber must have matched them before the first put.
-        for topic in selection.topics:
-            node.publisher(topic)
+        # Publishers first, and a moment for the subscribers already there to match them:
+        # a put made before a subscriber's declaration reached this session is not sent
+        # to it (a replay that lost its first frame would not give the same tracks).
+        publishers = [node.publisher(topic) for topic in selection.topics]
+        deadline = time.monotonic() + ns.match_timeout
+        while time.monotonic() < deadline and not all(p.matched() is not False for p in publishers):
+            time.sleep(0.01)
+        unmatched = [
+            t for t, p in zip(selection.topics, publishers, strict=True) if not p.matched()
+        ]
+        if unmatched and not ns.quiet:
+            print(f"replay: no subscriber yet on {', '.join(unmatched)}", file=sys.stderr)
         node.queryable(CONTROL, player.control)
         if not ns.quiet:
             tty = sys.stderr.isatty()

@@ -9,6 +9,14 @@ Same tracker, same input, same time base (the recorded header stamps: the
 tracker runs on stamps, never on the wall clock) -> the same tracks: every
 recorded tracks message comes back byte for byte (ids, positions, velocities,
 target flags, stamps and sequence numbers), which is stronger than 1e-9.
+
+It did not hold at first, by two races in the perception service's frame
+assembler, both fixed (services/perception/inputs.py): the startup grace for
+sensors not heard yet ran from the service's first timer poll rather than from
+the first message, so a stream that began more than a second after the service
+lost its first frame's second sensor; and the pilot's choice of a stamp, put
+right after that stamp's sensors, joined that frame or the next depending on
+which subscription thread ran first.
 """
 
 from __future__ import annotations
@@ -102,6 +110,13 @@ def test_replayed_sensors_give_the_recorded_tracks(tmp_path: Path) -> None:
         assert status["sent"] == 4 * STEPS and status["skipped"] == 0, status
         assert wait_for(lambda: len(got) >= STEPS, 10), len(got)
         sub.undeclare()
+        replies = monitor.get(f"{ROBOT}/node/perception/stats", timeout=2)
+        stats = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+        counters = stats[0]["counters"] if stats else {}
+        print(f"\nperception counters: {counters}")
+        # Every frame whole: no scan late for its frame, none dropped, none without odometry.
+        assert counters.get("frames") == STEPS, counters
+        assert not [k for k in counters if k.startswith(("dropped_", "frames_"))], counters
     finally:
         if monitor is not None:
             monitor.close()

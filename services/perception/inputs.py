@@ -11,6 +11,13 @@ clock as an argument, so the tests drive it directly.
 A frame goes to the tracker when every expected sensor has sent its scan for
 that stamp and the odometry has reached it, or after `frame_wait` (wall) if
 something is missing; sensors unheard for `sensor_timeout` are not waited for.
+While the pilot refreshes its choice every frame (the simulator's pilot does,
+right after the frame's sensors), a frame also waits for the selection of its
+own stamp: a new choice then lands in the frame it was made in, as in the
+lockstep runner, rather than in this frame or the next by a race between
+subscription threads. A frame released by `frame_wait` without it ends the
+waiting until the pilot refreshes every frame again (an operator's choices
+are occasional: nothing waits for them).
 
 What is dropped, and counted (`counts`, "dropped_<reason>_<topic>"):
 
@@ -84,6 +91,8 @@ class FrameAssembler:
         self._done: float | None = None  # stamp of the last frame released
         self._reset_next = False
         self._started: float | None = None  # wall time of the first input
+        self._selected: float | None = None  # newest selection stamp
+        self._pilot_per_frame = False  # the pilot refreshes its choice at every frame stamp
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -103,6 +112,7 @@ class FrameAssembler:
             self.counts["frames_dropped_at_reset"] += 1
         self._odom.clear()
         self._selections = [s for s in self._selections if s.header.stamp >= stamp]
+        self._selected = max((s.header.stamp for s in self._selections), default=None)
         self._newest = stamp
         self._done = None
         self._reset_next = True
@@ -120,8 +130,16 @@ class FrameAssembler:
 
     # -- inputs ------------------------------------------------------------
 
+    def _first_input(self, now: float) -> None:
+        """The first input starts the startup grace (sensors not heard yet are waited
+        for): from the first message, not from the first poll, which a service's timer
+        makes long before a stream (a simulator, a replay) begins."""
+        if self._started is None:
+            self._started = now
+
     def on_scan(self, topic: str, scan: Detections, now: float) -> list[Frame]:
         """A laser or RGB-D frame from `topic` ("sensors/laser" or "sensors/rgbd")."""
+        self._first_input(now)
         cfg = self.config
         sensor = topic.rsplit("/", 1)[-1]
         if (
@@ -155,6 +173,7 @@ class FrameAssembler:
         return self.poll(now)
 
     def on_odom(self, odom: Odometry, now: float) -> list[Frame]:
+        self._first_input(now)
         cfg = self.config
         stamp = odom.header.stamp
         if not self._check_stamp(stamp, "base/odom"):
@@ -173,6 +192,7 @@ class FrameAssembler:
         return self.poll(now)
 
     def on_selection(self, selection: TargetSelection, now: float) -> list[Frame]:
+        self._first_input(now)
         has_point = selection.x is not None
         if has_point and selection.header.frame != "base_link":
             self._drop("malformed", "pilot/target")
@@ -181,6 +201,10 @@ class FrameAssembler:
             return self.poll(now)
         # A late selection still says what the pilot wants: it goes with the next frame,
         # placed with the odometry at its own stamp.
+        stamp = selection.header.stamp
+        # A choice for a frame not yet released (or this one): the pilot is keeping up.
+        self._pilot_per_frame = self._done is None or stamp >= self._done
+        self._selected = stamp if self._selected is None else max(self._selected, stamp)
         self._selections.append(selection)
         del self._selections[:-_MAX_SELECTIONS]
         return self.poll(now)
@@ -203,18 +227,20 @@ class FrameAssembler:
                 return False
         if self._alive("odom", now) and (not self._odom or self._odom[-1][0] < stamp):
             return False
+        if self._pilot_per_frame and (self._selected is None or self._selected < stamp):
+            return False
         return True
 
     def poll(self, now: float) -> list[Frame]:
         """The frames ready now, oldest first (call it on a timer too, for the timeouts)."""
-        if self._started is None:
-            self._started = now
         out: list[Frame] = []
         while self._pending:
             stamp = min(self._pending)
             pending = self._pending[stamp]
             if not self._ready(stamp, pending, now):
                 break
+            if self._pilot_per_frame and (self._selected is None or self._selected < stamp):
+                self._pilot_per_frame = False  # released by frame_wait: the pilot stopped
             del self._pending[stamp]
             order = [s for s in ("laser", "rgbd") if s in pending.scans]
             if len(order) < len(self.config.sensors):
