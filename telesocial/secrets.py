@@ -30,7 +30,14 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from telesocial.access import HUMAN_ROLES, LAUNCHER_ROLE, ROLES, SERVICE_ROLES
+from telesocial.access import (
+    HUMAN_ROLES,
+    LAUNCHER_ROLE,
+    ROLES,
+    SERVICE_ROLES,
+    SERVICE_USERS,
+    TOOL_USERS,
+)
 from telesocial.errors import TelesocialError
 
 SECRETS_ENV = "TELESOCIAL_SECRETS"
@@ -38,12 +45,15 @@ DEFAULT_DIR = ".secrets"
 #: `--secrets none` ($TELESOCIAL_SECRETS=none): no secrets, connect without credentials
 #: (an open router: `telesocial up --no-auth`, a bare zenohd).
 NONE = "none"
-#: The users made on first start: one per role, named after it, and the web console
-#: (services/console), a service that acts for the people logged in to it and so holds
-#: the operator's rights; it checks each person's own role before it acts for them.
+#: The users made on first start (name -> role): one per role, named after it; the web
+#: console (services/console), a service that acts for the people logged in to it and so
+#: holds the operator's rights (it checks each person's own role before it acts for
+#: them); and one per service or tool that logs in with another role (telesocial/access.py).
 DEFAULT_USERS: dict[str, str] = {
     **{role: role for role in (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)},
     "console": "operator",
+    **SERVICE_USERS,
+    **TOOL_USERS,
 }
 
 

@@ -74,7 +74,11 @@ def test_acl_is_deny_by_default_with_one_subject_per_role_in_use() -> None:
         "visitor": ["ana", "bob"],
     }
     assert all(r["permission"] == "allow" for r in acl["rules"])
-    assert all(k.startswith("r1/") for r in acl["rules"] for k in r["key_exprs"])
+    robot_rules = [r for r in acl["rules"] if ":ros2-domain-" not in r["id"]]
+    assert all(k.startswith("r1/") for r in robot_rules for k in r["key_exprs"])
+    # Outside the robot, only the robot side's role, on one ROS 2 domain's keys (the bridge).
+    outside = {r["id"]: r["key_exprs"] for r in acl["rules"] if r not in robot_rules}
+    assert outside == {"sim:ros2-domain-0": ["0/**", "@ros2_lv/0/**"]}
     ids = {r["id"] for r in acl["rules"]}
     assert all(set(p["rules"]) <= ids for p in acl["policies"])
     puts = [r for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]]
