@@ -194,7 +194,7 @@ TOPICS: dict[str, Topic] = {
             "base/cmd_vel",
             Twist,
             COMMAND,
-            "20 Hz, never silent",
+            "20 Hz + on each fresh command, never silent",
             "what the base executes",
             put_by=("safety",),
             read_by=("sim",),

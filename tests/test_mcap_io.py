@@ -189,19 +189,23 @@ def test_explicit_times_and_sequence_override_the_defaults() -> None:
 # --- filters --------------------------------------------------------------------------------
 
 
+#: Ten messages of every topic in the table, whatever it holds.
+PER_TOPIC = 10
+
+
 @pytest.fixture(scope="module")
 def recording() -> bytes:
-    return write_bytes(sample_recording(150), chunk_size=1024)
+    return write_bytes(sample_recording(PER_TOPIC * len(TOPICS)), chunk_size=1024)
 
 
 def test_topic_filter_uses_relative_names(recording: bytes) -> None:
     wanted = {"base/odom", "perception/tracks"}
     read = list(read_messages(io.BytesIO(recording), wanted))
     assert {r.topic for r in read} == wanted
-    assert len(read) == 20
+    assert len(read) == 2 * PER_TOPIC
     assert [r.topic for r in read_messages(io.BytesIO(recording), "base/odom")] == [
         "base/odom"
-    ] * 10
+    ] * PER_TOPIC
     assert list(read_messages(io.BytesIO(recording), ["no/such"])) == []
     # A full key is not a relative name.
     assert list(read_messages(io.BytesIO(recording), ["robot/base/odom"])) == []
@@ -209,8 +213,7 @@ def test_topic_filter_uses_relative_names(recording: bytes) -> None:
 
 def test_topic_filter_on_a_stream_that_cannot_seek(recording: bytes) -> None:
     read = list(read_messages(ReadOnlyPipe(recording), ["sim/truth"]))  # type: ignore[arg-type]
-    expected = sum(1 for name, _ in sample_recording(150) if name == "sim/truth")
-    assert expected >= 9 and [r.topic for r in read] == ["sim/truth"] * expected
+    assert [r.topic for r in read] == ["sim/truth"] * PER_TOPIC
 
 
 def test_start_is_inclusive_and_end_exclusive(recording: bytes) -> None:
@@ -275,7 +278,7 @@ def test_official_reader_sees_profile_channels_and_json_schemas(recording: bytes
     assert reader.get_header().profile == PROFILE
     summary = reader.get_summary()
     assert summary is not None and summary.statistics is not None
-    assert summary.statistics.message_count == 150
+    assert summary.statistics.message_count == PER_TOPIC * len(TOPICS)
     assert len(summary.channels) == len(TOPICS)
     assert len(summary.schemas) == len({t.type for t in TOPICS.values()})  # one per type
     for channel in summary.channels.values():
@@ -296,7 +299,7 @@ def test_official_reader_sees_profile_channels_and_json_schemas(recording: bytes
         validators[schema.id].validate(json.loads(message.data))
         assert channel.topic.startswith("robot/")
         count += 1
-    assert count == 150
+    assert count == PER_TOPIC * len(TOPICS)
     metadata = list(make_reader(io.BytesIO(recording)).iter_metadata())
     assert [m.name for m in metadata] == [METADATA_NAME]
     assert metadata[0].metadata["robot"] == "robot"

@@ -27,7 +27,7 @@ from typing import Any
 import pytest
 import yaml
 
-from schemas.mcap_io import McapReader
+from schemas.mcap_io import VIEW_ENCODING, McapReader
 from services.safety.config import SafetyConfig
 from tests import netns
 from tests.helpers import LOADED, wait_for
@@ -264,7 +264,9 @@ def test_the_stack_runs_across_three_hosts(live: Stack) -> None:
         f"sim speed {sim_speed(watch, t0, t1):.2f}"
     )
     print(figures)
-    assert MIN_BASE_HZ <= rates["base/cmd_vel"] <= BASE_HZ + 1.0, figures
+    # The 20 Hz grid, plus at most one tick per fresh policy command (safety ticks when
+    # one arrives: services/safety/__main__.py), which the grid's re-phasing mostly absorbs.
+    assert MIN_BASE_HZ <= rates["base/cmd_vel"] <= BASE_HZ + rates["policy/cmd_vel"] + 1.0, figures
     assert rates["perception/tracks"] >= 8.0 and rates["policy/cmd_vel"] >= 8.0, figures
     assert by_policy >= 0.9, figures
 
@@ -547,6 +549,11 @@ def test_a_router_restart_is_survived_by_every_service_and_the_recording(live: S
         f"back {compute_after}"
     )
     print(record)
-    assert decoded == summary["message_count"] > 0, record
+    # Every record of a telesocial channel decodes; the viewers' channels (viz/scene,
+    # Foxglove protobuf) are views that the readers pass over by design.
+    views = sum(
+        t["count"] for t in summary["topics"].values() if t["message_encoding"] == VIEW_ENCODING
+    )
+    assert decoded == summary["message_count"] - views > 0, (record, views)
     assert n_before > 0 and n_after >= BASE_HZ and compute_after > 0, record
     assert gaps[-1][0] <= (outage_end - outage_start) + 5.0, record
