@@ -175,6 +175,13 @@ DEFERRED: tuple[Deferred, ...] = (
         "eval_tracking_main",
     ),
     Deferred(
+        "robustness",
+        "the tracker and its baseline over a grid of harder rooms (crowds, noise, misses)",
+        "evaluation.robustness",
+        "add_robustness_args",
+        "robustness_main",
+    ),
+    Deferred(
         "train",
         "train a policy on MCAP demonstrations into a self-describing artifact",
         "services.policy.train",
