@@ -27,6 +27,9 @@ One frame (`step`):
    continues that track under its old id: occlusions longer than a filter can
    bridge do not cost the person their identity;
 4. the target (services/perception/target.py) follows the pilot's selection;
+   while unseen, it goes on as a track just born where the person could have come
+   out (`_continue_target`: the robustness grid showed a target hidden behind its
+   companion coasting off while a new track took the person);
 5. the confirmed tracks seen within `publish_max_gap` (and the target, always)
    go out in the robot frame, by services/perception/tracks.make_track.
 
@@ -70,7 +73,9 @@ SEEN_X, SEEN_Y = 13, 14
 NEAR_RGBD = 15
 # How long the track had gone unseen when it was last hit (inf: it was born then).
 PREV_GAP = 16
-_COLUMNS = 17
+# Where the track was born (odom frame): where a track appears tells who it may be.
+BORN_X, BORN_Y = 17, 18
+_COLUMNS = 19
 _LOOKS = {"laser": LOOKS_LASER, "rgbd": LOOKS_RGBD}
 
 #: What a tentative track pays on top of its cost for any detection (see step 2).
@@ -79,6 +84,11 @@ TENTATIVE_COST = 1000.0
 _SMALL = 48
 #: Track-detection pairs up to which a scan is associated in plain Python (`_scan_small`).
 _SMALL_SCAN = 40
+#: A track born this long before the target was last seen may be the target's own
+#: (started on its last detections): as target.py's margin.
+_BORN_MARGIN = 0.3
+#: A track older than this (s) no longer continues the unseen target (_continue_target).
+_JUST_BORN = 1.0
 
 
 def _assign(pairs: list[tuple[float, int, int]]) -> list[tuple[int, int]]:
@@ -162,6 +172,11 @@ class Tracker(PeopleTracker):
         return self.table[:, ID].astype(np.int64)
 
     @property
+    def target_reason(self) -> str:
+        """Why the target is its current track (TargetKeeper.reason)."""
+        return self.target.reason
+
+    @property
     def confirmed(self) -> np.ndarray:
         return self.table[:, CONFIRMED] > 0
 
@@ -206,6 +221,7 @@ class Tracker(PeopleTracker):
             self._manage(stamp)
             if self._merge_due:
                 self._merge()
+            self._continue_target(stamp)
         if self.target.searching:
             point = self.target.companionless(stamp)
             if point is not None and len(self.table):
@@ -440,6 +456,7 @@ class Tracker(PeopleTracker):
         rows = np.zeros((k, _COLUMNS))
         rows[:, ID] = np.arange(self._next_id, self._next_id + k)
         rows[:, BORN] = rows[:, LAST_HIT] = stamp
+        rows[:, BORN_X : BORN_Y + 1] = z[free]
         # An even prior: hits soon raise a person's rate, misses sink a leg's.
         rows[:, RATE] = 0.5
         # Just seen: in view of this sensor (the next scan of the frame tests its own view).
@@ -631,6 +648,65 @@ class Tracker(PeopleTracker):
             keep[revived] = False
             self._graveyard = graves[keep]
         return absorbed
+
+    def _continue_target(self, stamp: float) -> None:
+        """The unseen target goes on as a track that appeared where the person could be.
+
+        Measured on the robustness grid (tuning seed): the target, hidden behind its
+        companion while turning, coasts off on its old velocity; the person comes
+        out where a new track starts, and `_relink` only looks when that track is
+        confirmed, by when the target had often been unseen just under
+        `relink_min_gap` (a stray hit resets it). The target then coasts on until
+        deleted, and its id can come back on a bystander. So, every frame the
+        target is unseen, a confirmed track born since shortly before the target
+        was last seen, with a person's detection rate, where the target could have
+        walked to (the `_relink` circle), takes the target's id and the target's
+        row takes its filter. Only the target: it is what the policy acts on, and
+        one row a frame costs little.
+        """
+        cfg, t = self.config, self.table
+        target = self._target_row()
+        if not target.any() or len(t) < 2:
+            return
+        i = int(np.flatnonzero(target)[0])
+        gap = stamp - t[i, LAST_HIT]
+        if t[i, CONFIRMED] == 0 or t[i, HIT] > 0 or gap < cfg.relink_min_gap:
+            return
+        x = self.bank.x
+        carry = min(gap, cfg.relink_carry)
+        cx, cy = t[i, SEEN_X] + x[i, 2] * carry, t[i, SEEN_Y] + x[i, 3] * carry
+        radius = min(cfg.select_radius + cfg.reacquire_speed * gap, cfg.relink_radius_max)
+        dist = np.hypot(x[:, 0] - cx, x[:, 1] - cy)
+        # Where it appeared, not only where it is: a passer-by born elsewhere who walks
+        # past the hidden target's place is not them (it took the target in the group
+        # task when only the position counted). And only a track just born: one that
+        # was there a while and went untaken is someone else.
+        born_dist = np.hypot(t[:, BORN_X] - cx, t[:, BORN_Y] - cy)
+        pool = (
+            (t[:, CONFIRMED] > 0)
+            & (t[:, HIT] > 0)
+            & (t[:, BORN] >= t[i, LAST_HIT] - _BORN_MARGIN)
+            & (stamp - t[:, BORN] <= _JUST_BORN)
+            & (t[:, RATE] >= cfg.reacquire_min_rate)
+            & (dist <= radius)
+            & (born_dist <= radius)
+        )
+        pool[i] = False
+        if not pool.any():
+            return
+        j = int(np.flatnonzero(pool)[np.argmin(dist[pool])])
+        self.bank.x[i] = self.bank.x[j]
+        self.bank.P[i] = self.bank.P[j]
+        t[i, PREV_GAP] = gap  # seen again after a gap: it appeared
+        t[i, LAST_HIT] = t[j, LAST_HIT]
+        t[i, SEEN_X : SEEN_Y + 1] = t[j, SEEN_X : SEEN_Y + 1]
+        t[i, MISSES] = 0.0
+        t[i, RATE] = max(t[i, RATE], t[j, RATE])
+        t[i, HIT : LOOKS_RGBD + 1] = t[j, HIT : LOOKS_RGBD + 1]
+        self._count("target_continued")
+        keep = np.ones(len(t), dtype=bool)
+        keep[j] = False
+        self._keep(keep)
 
     def _bury(self, rows: np.ndarray, stamp: float) -> None:
         """Keep deleted confirmed tracks for a while, to be continued if the person returns."""
