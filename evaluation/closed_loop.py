@@ -196,7 +196,8 @@ class EpisodeSim:
         base = self.runner.actuate(sensed, command)
         reasons = tuple(getattr(self.runner.safety, "reasons", ()))
         variant = self.runner.sim.world.state.variant
-        self.ticks.append(Tick(truth, base.v, base.omega, reasons, expert, variant))
+        switches = sum(e.kind == "target_switch" for e in sensed.events)
+        self.ticks.append(Tick(truth, base.v, base.omega, reasons, expert, variant, switches))
         return base
 
     def finish(self) -> EpisodeResult:

@@ -132,6 +132,8 @@ class Sensed:
     obs: Observation
     pilot: Twist  # the expert's command on this state (the demonstration label)
     tracks: Tracks
+    #: What perception said happened this tick (trial/event: target switches).
+    events: tuple[TrialEvent, ...] = ()
 
     @property
     def stamp(self) -> float:
@@ -240,7 +242,12 @@ class LockstepRunner:
             )
         )
         self.emit("perception/tracks", tracks)
-        return Sensed(obs=obs, pilot=pilot_cmd, tracks=tracks)
+        # A tracker's target switches, recorded as the live service publishes them.
+        drain = getattr(self.perception, "drain_events", None)
+        events = tuple(drain()) if drain is not None else ()
+        for event in events:
+            self.emit("trial/event", event)
+        return Sensed(obs=obs, pilot=pilot_cmd, tracks=tracks, events=events)
 
     def policy_command(
         self, sensed: Sensed, v: float, omega: float, name: str, artifact: str

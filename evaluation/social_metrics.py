@@ -22,7 +22,9 @@ Every task
     `target_in_camera` (share of steps with the target inside the RGB-D cone:
     what the remote visitor sees), `interventions` (share of steps on which the
     limiter applied a zone or a limit: not its ordinary ramp), `expert_share`
-    (share of steps the expert drove).
+    (share of steps the expert drove), `target_switches` and
+    `target_switches_per_min` (perception's "target_switch" events: each time
+    `is_target` moved to another track, services/perception/switches.py).
 group
     `goal_distance_m` (to the expert's goal pose, mean over the episode),
     `goal_distance_settled_m` (the same from 10 s after each group event on),
@@ -105,6 +107,8 @@ class Tick:
     reasons: tuple[str, ...] = ()
     expert: bool = False  # the expert pilot drove this step
     variant: str = ""  # the scenario's formation or configuration (group events)
+    #: Perception's target switch events this step (trial/event "target_switch").
+    target_switches: int = 0
 
 
 def _mean(values: Sequence[float]) -> float:
@@ -154,6 +158,10 @@ def common_metrics(ticks: Sequence[Tick], dt: float) -> dict[str, float]:
         if n
         else math.nan,
         "expert_share": sum(t.expert for t in ticks) / n if n else math.nan,
+        "target_switches": float(sum(t.target_switches for t in ticks)),
+        "target_switches_per_min": sum(t.target_switches for t in ticks) / (n * dt / 60.0)
+        if n
+        else math.nan,
     }
 
 

@@ -7,10 +7,11 @@ odometry and the pilot's selection, never the truth fields of PerceptionInputs.
 from __future__ import annotations
 
 from evaluation.perception import PerceptionInputs
-from schemas.messages import Odometry, Tracks
+from schemas.messages import Odometry, Tracks, TrialEvent
 from services.perception.common import PeopleTracker, pose_of
 from services.perception.config import NaiveConfig, TrackerConfig
 from services.perception.naive import NaiveTracker
+from services.perception.switches import TargetSwitchWatch
 from services.perception.tracker import Tracker
 
 
@@ -19,15 +20,28 @@ class TrackerPerception:
 
     def __init__(self, tracker: PeopleTracker | None = None) -> None:
         self.tracker: PeopleTracker = tracker or Tracker()
+        # Target switch events, as the live service publishes them: the runner drains them.
+        self.switches = TargetSwitchWatch()
+        self._events: list[TrialEvent] = []
 
     def reset(self) -> None:
         self.tracker.reset()
+        self.switches.reset()
 
     def perceive(self, inputs: PerceptionInputs) -> Tracks:
         odom = inputs.odom if isinstance(inputs.odom, Odometry) else None
-        return self.tracker.step(
+        tracks = self.tracker.step(
             inputs.stamp, pose_of(odom), (inputs.laser, inputs.rgbd), inputs.selection
         )
+        event = self.switches.check(tracks, getattr(self.tracker, "target_reason", "unknown"))
+        if event is not None:
+            self._events.append(event)
+        return tracks
+
+    def drain_events(self) -> list[TrialEvent]:
+        """The trial/event messages made since the last call (target switches)."""
+        events, self._events = self._events, []
+        return events
 
 
 def tracker_perception(config: TrackerConfig | None = None) -> TrackerPerception:

@@ -214,7 +214,7 @@ TOPICS: dict[str, Topic] = {
             CONTROL,
             "on event",
             "trial annotations",
-            put_by=("sim", "policy", "operator"),
+            put_by=("sim", "policy", "operator", "perception"),
             read_by=(),
         ),
         Topic(

@@ -2,7 +2,9 @@
 
 Subscribes sensors/laser, sensors/rgbd, base/odom and pilot/target; publishes
 perception/tracks once per sensor frame (a stamp's laser and RGB-D scans,
-services/perception/inputs.py), in the robot frame at that stamp.
+services/perception/inputs.py), in the robot frame at that stamp, and a
+`trial/event` of kind "target_switch" each time the target moves to another
+track (services/perception/switches.py).
 
     --algorithm tracker|naive       the Kalman tracker (default) or its baseline
     --perception-config FILE        PerceptionServiceConfig overrides, JSON or YAML
@@ -31,6 +33,7 @@ from services.perception.common import PeopleTracker
 from services.perception.config import PerceptionServiceConfig
 from services.perception.inputs import Frame, FrameAssembler
 from services.perception.naive import NaiveTracker
+from services.perception.switches import TargetSwitchWatch
 from services.perception.tracker import Tracker
 from telesocial.config import load_file, with_overrides
 from telesocial.node import Node
@@ -64,6 +67,7 @@ class PerceptionService:
         self.config = config
         self.tracker = make_tracker(config)
         self.frames = FrameAssembler(config)
+        self.switches = TargetSwitchWatch()
         self._lock = threading.Lock()
         self._subscriptions: dict[str, Any] = {}
         self._reported: Counter[str] = Counter()
@@ -107,10 +111,16 @@ class PerceptionService:
         tracker = self.tracker
         if frame.reset:
             tracker.reset()
+            self.switches.reset()
         tracker.update(frame.stamp, frame.pose, frame.scans)
         for selection, pose in frame.selections:
             tracker.select(selection, pose)
-        self.node.publish("perception/tracks", tracker.output())
+        tracks = tracker.output()
+        self.node.publish("perception/tracks", tracks)
+        # Every move of is_target to another track, with why (services/perception/switches.py).
+        event = self.switches.check(tracks, getattr(tracker, "target_reason", "unknown"))
+        if event is not None:
+            self.node.publish("trial/event", event)
 
     def _report(self, topic: str | None) -> None:
         """New counts to the node's counters; drops also as rejections of their topic.

@@ -65,6 +65,8 @@ class NaiveTracker(PeopleTracker):
         self._stamp: float | None = None
         self._pose = Pose2D(0.0, 0.0, 0.0)
         self.target_id: int | None = None
+        #: Why the target is its current track, as Tracker.target_reason.
+        self.target_reason = "selection"
         self._pending: tuple[float, float] | None = None
         self._lost_at: tuple[float, float] | None = None
         self.choices = ChoiceFilter()
@@ -157,12 +159,15 @@ class NaiveTracker(PeopleTracker):
         ]
         if near:
             best = min(near, key=lambda t: math.hypot(t.x - point[0], t.y - point[1]))
+            # A target lost and taken again is a re-acquisition; else the pilot's choice.
+            self.target_reason = "selection" if self._pending is not None else "reacquired"
             self.target_id, self._pending, self._lost_at = best.id, None, None
 
     def select(self, selection: TargetSelection, pose: Pose2D) -> None:
         if not self.choices.is_new(selection):
             return  # a refresh of the choice taken (common.ChoiceFilter)
         self._lost_at = None
+        self.target_reason = "selection"
         if selection.track_id is not None:
             self.target_id, self._pending = selection.track_id, None
         elif selection.x is not None and selection.y is not None:

@@ -129,6 +129,11 @@ class TargetKeeper:
         #: The search that bound the target, while that track is still tentative.
         self._bound_from: _Search | None = None
         self.reacquired = 0
+        #: Why the target is the track it is now: "selection" (the pilot's choice,
+        #: bound), "reacquired" (a lost target's search took a track), "merged" (its
+        #: track went on under another id), "revived" (a deleted track came back).
+        #: A target switch event (services/perception/switches.py) carries it.
+        self.reason = "selection"
 
     def reset(self) -> None:
         self.target_id = None
@@ -154,6 +159,7 @@ class TargetKeeper:
 
     def select_id(self, track_id: int) -> None:
         self.target_id = track_id
+        self.reason = "selection"
         self._search = None
         self._bound_from = None
 
@@ -187,11 +193,13 @@ class TargetKeeper:
             self.target_id = track_id
             self._search = None
             self.reacquired += 1
+            self.reason = "revived"
 
     def merged(self, gone: int, kept: int) -> None:
         """Track `gone` goes on as `kept` (merged, or given an older id): the same person."""
         if gone == self.target_id:
             self.target_id = kept
+            self.reason = "merged"
 
     # -- search ------------------------------------------------------------
 
@@ -282,6 +290,7 @@ class TargetKeeper:
         chosen = _nearest(dist, near, tracks.confirmed)
         if chosen is not None:
             self.target_id = int(tracks.ids[chosen])
+            self.reason = "reacquired" if search.reacquire else "selection"
             self._search = None
             self._bound_from = None if tracks.confirmed[chosen] else search
             self.reacquired += search.reacquire
