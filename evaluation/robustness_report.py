@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from evaluation.robustness import (
+from evaluation.robustness_cells import (
     BYSTANDERS,
     FP_FACTORS,
     METRICS,

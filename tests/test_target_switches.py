@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from evaluation.lockstep import LockstepRunner
-from evaluation.robustness import BYSTANDERS, Cell, cells, config_for
+from evaluation.robustness_cells import BYSTANDERS, Cell, cells, config_for
 from evaluation.social_metrics import Tick, episode_metrics
 from evaluation.target_switches import count_switches
 from evaluation.tracking_perception import TrackerPerception
