@@ -112,7 +112,8 @@ def test_design_md_topics_table_matches_the_code() -> None:
 
 def test_the_design_check_sees_a_changed_cell() -> None:
     text = DESIGN_MD.read_text()
-    row = "| `base/cmd_vel` | Twist | stream | command | 20 Hz + on each fresh command, never silent |"
+    row = "| `base/cmd_vel` | Twist | stream | command | "
+    row += "20 Hz + on each fresh command, never silent |"
     assert row in text
     changed = design_rows(text.replace(row, row.replace("command", "sensor")))
     assert changed["base/cmd_vel"]["qos"] == "sensor"
