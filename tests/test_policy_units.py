@@ -182,6 +182,18 @@ def test_the_single_frame_conv_path_is_the_batch_path() -> None:
         )
 
 
+def test_the_serving_batch_conv_path_is_the_batch_path() -> None:
+    # Several frames at once (a closed-loop batch of episodes) take the oneDNN path.
+    torch.manual_seed(0)
+    stack = ConvStack(32)
+    frames = torch.randint(0, 3, (6, 1, 32, 32)).float() * 0.5
+    with torch.inference_mode():
+        torch.testing.assert_close(stack.forward_one(frames), stack(frames), rtol=0, atol=1e-6)
+    with torch.no_grad():
+        stack.convs[1].weight.add_(1.0)  # new weights: the oneDNN copy follows
+        torch.testing.assert_close(stack.forward_one(frames), stack(frames), rtol=0, atol=1e-5)
+
+
 def test_lstm_steps_equal_the_sequence() -> None:
     torch.manual_seed(0)
     head = RecurrentHead(7, (11, 5))
