@@ -352,15 +352,19 @@ def run_jobs(
         import queue as queue_module
 
         shares = [part for job in jobs for part in split_job(job, workers)]
+        expected = sum(len(share.keys) for share in shares)
         with multiprocessing.Manager() as manager:
             inbox = manager.Queue()
             with ProcessPoolExecutor(max_workers=min(workers, len(shares))) as pool:
                 futures = [pool.submit(_run_job, share, inbox) for share in shares]
-                while not all(f.done() for f in futures):
+                # Until the last result, not until the workers are seen done: a poll
+                # that waits for them after the last result adds its timeout to the run.
+                while len(results) < expected:
                     try:
                         take(inbox.get(timeout=0.2))
                     except queue_module.Empty:
-                        pass
+                        if all(f.done() for f in futures):
+                            break  # a worker failed (raised below), or a result is lost
                 for future in futures:
                     future.result()  # a worker's exception, raised here
             while True:

@@ -164,3 +164,16 @@ def test_parallel_workers_give_the_same_results() -> None:
     assert [json.dumps(r.row(), sort_keys=True) for r in one] == [
         json.dumps(r.row(), sort_keys=True) for r in two
     ]
+
+
+def test_a_workers_failure_is_raised_and_results_come_all() -> None:
+    keys = tuple(EpisodeKey(8, e) for e in range(3))
+    seen: list[int] = []
+    out = run_jobs(
+        [Job("group", "hardcoded", keys, max_steps=5)],
+        workers=2,
+        progress=lambda r: seen.append(r.episode),
+    )
+    assert sorted(seen) == [r.episode for r in out] == [0, 1, 2]
+    with pytest.raises(Exception, match="no-such-policy"):
+        run_jobs([Job("group", "no-such-policy", keys, max_steps=5)], workers=2)
