@@ -3,7 +3,8 @@
     .venv/bin/python bench/closed_loop_speed.py [--task group] [--episodes 16]
 
 Side by side in one run, on the same episodes (the Kalman tracker in the loop,
-full-length episodes, torch one thread per process):
+full-length episodes, torch one thread per process, imports and the policy load
+warmed up before any runner is timed):
 - sequential: one episode after another, `policy.act` per tick (batch 1, one process);
 - batched: 16 episodes stepped together, one forward pass per tick, one process;
 - batched + parallel: the same over both cores (`trial`'s default).
@@ -42,6 +43,10 @@ def main() -> None:
         "batched + 2 processes": dict(batch=args.batch, workers=2),
     }
     results = {}
+    # One tick first, untimed: torch, scipy (the tracker's filterpy) and the policy load
+    # once per process, ~2.5 s that would otherwise be charged to whichever runner came
+    # first (sequential) and flatter the others' ratios.
+    run_jobs([Job(args.task, driver, keys[:1], batch=1, max_steps=1)])
     print(f"{args.episodes} closed-loop DBSoC episodes of {args.task}, seed {args.seed}")
     base = None
     for name, cfg in runs.items():
