@@ -182,16 +182,23 @@ def test_the_single_frame_conv_path_is_the_batch_path() -> None:
         )
 
 
-def test_the_serving_batch_conv_path_is_the_batch_path() -> None:
-    # Several frames at once (a closed-loop batch of episodes) take the oneDNN path.
+@pytest.mark.parametrize("size", [32, 30])  # 32: the sparse front; 30 (not 4k): oneDNN
+def test_the_serving_batch_conv_paths_are_the_batch_path(size: int) -> None:
+    # Several frames at once (a closed-loop batch of episodes): dense random frames,
+    # and mostly-empty ones as painted, with people at the edges and corners.
     torch.manual_seed(0)
-    stack = ConvStack(32)
-    frames = torch.randint(0, 3, (6, 1, 32, 32)).float() * 0.5
-    with torch.inference_mode():
-        torch.testing.assert_close(stack.forward_one(frames), stack(frames), rtol=0, atol=1e-6)
+    stack = ConvStack(size)
+    dense = torch.randint(0, 3, (4, 1, size, size)).float() * 0.5
+    sparse = torch.zeros(5, 1, size, size)
+    sparse[0, 0, 0, 0] = sparse[1, 0, -1, -1] = sparse[2, 0, 0, -1] = 1.0
+    sparse[3, 0, 10:13, 5:8] = 0.5
+    sparse[3, 0, 11, 6] = 1.0
+    for frames in (dense, sparse, torch.zeros(2, 1, size, size)):
+        with torch.inference_mode():
+            torch.testing.assert_close(stack.forward_one(frames), stack(frames), rtol=0, atol=1e-6)
     with torch.no_grad():
-        stack.convs[1].weight.add_(1.0)  # new weights: the oneDNN copy follows
-        torch.testing.assert_close(stack.forward_one(frames), stack(frames), rtol=0, atol=1e-5)
+        stack.convs[1].weight.add_(1.0)  # new weights: the serving copies follow
+        torch.testing.assert_close(stack.forward_one(dense), stack(dense), rtol=0, atol=1e-5)
 
 
 def test_lstm_steps_equal_the_sequence() -> None:

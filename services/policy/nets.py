@@ -22,6 +22,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from services.policy.sparse_conv import SparseFront
+
 #: Per-layer LSTM state: (h, c), each (batch, hidden).
 LSTMState = list[tuple[torch.Tensor, torch.Tensor]]
 
@@ -45,6 +47,10 @@ class ConvStack(nn.Module):
         self._one: list[tuple[torch.Tensor, torch.Tensor | None]] = []
         self._many_key: tuple[tuple[int, int], ...] = ()
         self._many: list[tuple[torch.Tensor, torch.Tensor | None]] = []
+        self._sparse_key: tuple[tuple[int, int], ...] = ()
+        self._sparse: SparseFront | None = None
+        # The sparse front (sparse_conv.py) needs two layers that pool evenly.
+        self._sparse_ok = channels[0] == 1 and layers >= 2 and size % 4 == 0
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for conv in self.convs:
@@ -60,7 +66,10 @@ class ConvStack(nn.Module):
         episodes' frames; the same function as `forward`, to float rounding.
 
         One frame: NCHW copies of the weights and `max_pool2`, twice as fast as
-        the batch path. Several: oneDNN's blocked layout (`_forward_many`)."""
+        the batch path. Several: the first two layers from the image's non-empty
+        cells (`_forward_sparse`), else oneDNN's blocked layout (`_forward_many`)."""
+        if x.shape[0] > 1 and self._sparse_ok:
+            return self._forward_sparse(x)
         if x.shape[0] > 1 and torch.backends.mkldnn.is_available():
             return self._forward_many(x)
         key = self._weights_key()
@@ -74,6 +83,20 @@ class ConvStack(nn.Module):
         for weight, bias in self._one:
             x = F.relu(max_pool2(F.conv2d(x, weight, bias, padding=1)))
         return x.flatten(1)  # (N, F)
+
+    def _forward_sparse(self, x: torch.Tensor) -> torch.Tensor:
+        """`forward` with layers 1-2 computed where the image is not empty (a ternary
+        image is 0 on ~98 % of its pixels), the rest dense: at batch 8-16 about 1.6x
+        the oneDNN path; at batch 1 no faster than the NCHW one."""
+        key = self._weights_key()
+        if key != self._sparse_key or self._sparse is None:
+            self._sparse = SparseFront(self.convs[0], self.convs[1], x.shape[-1])
+            self._sparse_key = key
+        front = self._sparse(x.detach()[:, 0].float().numpy())  # (N, S/4, S/4, C)
+        y = torch.from_numpy(front).permute(0, 3, 1, 2)  # NHWC memory: channels_last
+        for conv in self.convs[2:]:
+            y = F.relu(F.max_pool2d(conv(y), 2))
+        return y.contiguous().flatten(1)  # (N, F), NCHW order as `forward`
 
     def _forward_many(self, x: torch.Tensor) -> torch.Tensor:
         """`forward` on oneDNN (mkldnn) tensors: the feature maps stay in its blocked
