@@ -61,6 +61,13 @@ def _patches(padded: np.ndarray, b: np.ndarray, i: np.ndarray, j: np.ndarray) ->
     return windows[b, i, j].reshape(len(b), padded.shape[-1] * 16)  # -1 fails for n = 0
 
 
+def _matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # torch's, not numpy's: numpy's OpenBLAS starts its own threads for products this
+    # size, which on a loaded machine (or beside a second worker) stall each other; torch
+    # keeps to the one thread per process that the runner sets.
+    return torch.mm(torch.from_numpy(a), torch.from_numpy(b)).numpy()
+
+
 def _arrays(conv: torch.nn.Conv2d) -> tuple[np.ndarray, np.ndarray]:
     if conv.bias is None or conv.kernel_size != (3, 3) or conv.padding != (1, 1):
         raise ValueError(f"the sparse front needs 3 x 3 convs with padding 1 and a bias: {conv}")
@@ -102,12 +109,13 @@ class SparseFront:
         xp[:, 1:-1, 1:-1, 0] = x
         live0 = _cells(x != 0)  # (B, S/2, S/2)
         b, i, j = np.nonzero(live0)
-        v0 = (_patches(xp, b, i, j) @ self.m0).reshape(len(b), 4, self.out0).max(axis=1)
+        v0 = _matmul(_patches(xp, b, i, j), self.m0).reshape(len(b), 4, self.out0).max(axis=1)
         # Layer 2 runs on the difference from layer 1's background: 0 off the live cells.
         d0 = np.zeros((n, half + 2, half + 2, self.out0), np.float32)
         d0[b, i + 1, j + 1] = np.maximum(v0 + self.b0, 0.0) - self.bg0
         b, i, j = np.nonzero(_cells(live0))
-        v1 = (_patches(d0, b, i, j) @ self.m1).reshape(len(b), 4, self.out1) + self.a1[i, j]
+        v1 = _matmul(_patches(d0, b, i, j), self.m1).reshape(len(b), 4, self.out1)
+        v1 += self.a1[i, j]
         out = np.empty((n, quarter, quarter, self.out1), np.float32)
         out[:] = self.bg1
         out[b, i, j] = np.maximum(v1.max(axis=1), 0.0)
