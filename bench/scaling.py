@@ -267,8 +267,11 @@ def main() -> None:
                 flush=True,
             )
     plot(people, recorder, ns.out / "scaling.png")
+    from telesocial.provenance import command_line, made
+
+    record = made(command_line(None, program=".venv/bin/python bench/scaling.py"))
     (ns.out / "scaling.json").write_text(
-        json.dumps({"people": people, "recorder": recorder}, indent=2) + "\n"
+        json.dumps({**record, "people": people, "recorder": recorder}, indent=2) + "\n"
     )
     print(f"wrote {ns.out / 'scaling.png'} and scaling.json")
 
