@@ -48,7 +48,7 @@ LAUNCHER_ROLE = "launcher"
 ROLES = (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)
 #: Services that log in with another role (their user is named after the service):
 #: they may be alive as themselves and answer their own stats, as a service role may.
-SERVICE_USERS: dict[str, str] = {"foxglove": "monitor", "ros2": "sim"}
+SERVICE_USERS: dict[str, str] = {"console": "operator", "foxglove": "monitor", "ros2": "sim"}
 #: Users `telesocial up` makes besides one per role: `telesocial replay` plays recorded
 #: sensors and odometry back as the robot side, so its user has the robot's role.
 TOOL_USERS: dict[str, str] = {"replay": "sim"}

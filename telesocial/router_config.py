@@ -31,14 +31,18 @@ def endpoint_host(endpoint: str) -> tuple[str, str]:
     return proto, host.strip("[]")
 
 
-def is_loopback(endpoint: str) -> bool:
-    _, host = endpoint_host(endpoint)
+def is_loopback_host(host: str) -> bool:
+    """Whether a host name or address is this machine's loopback."""
     if host == "localhost":
         return True
     try:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def is_loopback(endpoint: str) -> bool:
+    return is_loopback_host(endpoint_host(endpoint)[1])
 
 
 def check_listeners(listen: list[str]) -> None:

@@ -51,7 +51,6 @@ NONE = "none"
 #: them); and one per service or tool that logs in with another role (telesocial/access.py).
 DEFAULT_USERS: dict[str, str] = {
     **{role: role for role in (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)},
-    "console": "operator",
     **SERVICE_USERS,
     **TOOL_USERS,
 }

@@ -8,12 +8,13 @@ from typing import Any
 import pytest
 
 from schemas.messages import Feedback, Header, Message, Twist
-from services.console.__main__ import is_loopback, parse_listen
+from services.console.__main__ import parse_listen
 from services.console.actions import ActionError, Actions, Desk
 from services.console.auth import LoginError, Logins
 from services.console.outbox import Outbox
 from services.console.views import SCENE_TOPICS, topics_for
 from telesocial.endpoints import QueryReply
+from telesocial.router_config import is_loopback_host as is_loopback
 from telesocial.secrets import User
 
 pytestmark = pytest.mark.timeout(30)

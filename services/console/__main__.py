@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ipaddress
 import logging
 import os
 import sys
@@ -53,6 +52,7 @@ from services.console.auth import Logins
 from services.console.bridge import Bridge
 from telesocial.logs import setup_logging
 from telesocial.node import Node
+from telesocial.router_config import is_loopback_host
 from telesocial.secrets import Secrets, SecretsError, host_names
 from telesocial.zenoh_config import add_zenoh_args, zenoh_args
 
@@ -70,15 +70,6 @@ def parse_listen(text: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"--listen {text!r}: give HOST:PORT, like 127.0.0.1:8080")
     return host, int(port)
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -132,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     store = Secrets(args.secrets)
-    exposed = not is_loopback(host)
+    exposed = not is_loopback_host(host)
     if not store.exists():
         if exposed:
             log.error(
@@ -158,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # The Node takes SIGINT/SIGTERM, as in every service (a clean stop, exit 0), and
     # stops the web server; uvicorn's own handlers would re-raise the signal at exit.
-    node = Node("console", args, announce=False)
+    # A service like the others: alive in `top`, its counters on node/console/stats.
+    node = Node("console", args)
     try:
         node.open()
     except ConnectionError as exc:
