@@ -44,12 +44,25 @@ class Header(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     frame: Name = "base_link"
 
 
+#: An appearance descriptor: a detector's vector of how a person looks (a unit
+#: vector, e.g. a re-identification embedding); at most 64 numbers.
+Descriptor = Annotated[
+    list[Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]], msgspec.Meta(max_length=64)
+]
+
+
 class Detection(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """One detected person, a point in the header's frame."""
+    """One detected person, a point in the header's frame.
+
+    `appearance`: how the person looks, where the detector tells (RGB-D ones
+    do; a leg detector on a laser scan cannot): the tracker uses it to keep
+    people apart (services/perception/appearance.py).
+    """
 
     x: Finite
     y: Finite
     confidence: Unit = 1.0
+    appearance: Descriptor | None = None
 
 
 class Detections(Message):

@@ -88,6 +88,29 @@ TrackerConfig (services/perception/tracker.py):
                                             under its old id
     relink_max_age             10.0 s       ...and so does one deleted at most this long ago
                                             (its id and age come back)
+    appearance_alpha           0.2          a track's looks: running mean (EMA, ~5 camera
+                                            frames) of its detections' descriptors
+                                            (services/perception/appearance.py), following a
+                                            person from one light into another...
+    appearance_min_count       3            ...known after this many descriptors; unknown
+                                            looks have no say (position alone decides)
+    appearance_weight          4.0          cost per unit of cosine distance added to a camera
+                                            pair's d² + ln|S|: one person ~0.05 (+0.2), two
+                                            people ~1 (+4, as a 2σ position error)
+    appearance_gate            0.45         past this cosine distance a detection is not the
+                                            track's person: not given to it, not its echo; not
+                                            merged, relinked or continued across it either
+                                            (the same person in two lights, half hidden:
+                                            ~0.1-0.2; two people in different clothes: 1 ± 0.35)
+    appearance_match           0.2          a lost target is found by a track that looks this
+                                            much like it...
+    appearance_radius_max      4.0 m        ...within this of where it was searched for (the
+                                            position-only search stops at 2 m)
+    appearance_conflicts       3            camera frames in a row in which the target's track
+                                            had a detection right at it that looked like
+                                            someone else, and none that looked like the
+                                            target: the track is on someone else; it goes on
+                                            as theirs and the target is searched for
 
 NaiveConfig (services/perception/naive.py), the baseline to beat:
 
@@ -179,6 +202,13 @@ class TrackerConfig:
     relink_carry: float = 1.0
     relink_radius_max: float = 2.0
     relink_max_age: float = 10.0
+    appearance_alpha: float = 0.2
+    appearance_min_count: int = 3
+    appearance_weight: float = 4.0
+    appearance_gate: float = 0.45
+    appearance_match: float = 0.2
+    appearance_radius_max: float = 4.0
+    appearance_conflicts: int = 3
 
     def __post_init__(self) -> None:
         for name in (
@@ -222,6 +252,13 @@ class TrackerConfig:
         _finite("relink_carry", self.relink_carry)
         _finite("relink_radius_max", self.relink_radius_max)
         _finite("relink_max_age", self.relink_max_age)
+        _finite("appearance_alpha", self.appearance_alpha, 1e-6, 1.0)
+        _count("appearance_min_count", self.appearance_min_count, 1)
+        _finite("appearance_weight", self.appearance_weight)
+        _finite("appearance_gate", self.appearance_gate, 0.0, 2.0)
+        _finite("appearance_match", self.appearance_match, 0.0, 2.0)
+        _finite("appearance_radius_max", self.appearance_radius_max)
+        _count("appearance_conflicts", self.appearance_conflicts, 1)
         _interval("laser_range", self.laser_range)
         _interval("rgbd_range", self.rgbd_range)
         _count("confirm_hits", self.confirm_hits, 1)

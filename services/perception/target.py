@@ -41,6 +41,7 @@ search it ended goes on. After `lost_timeout` the search is given up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -55,6 +56,10 @@ _CARRY = 1.0
 _GRACE = 0.25
 #: How long after a selection the tracker still looks for who hides the chosen point (s).
 _COMPANION_WINDOW = 1.0
+#: A companion this fast (m/s) is walking: its velocity says which way the pair faces...
+_WALKING = 0.3
+#: ...once its track is this old (s): a filter's first velocities are guesses.
+_SETTLED = 1.0
 
 
 class TrackView(NamedTuple):
@@ -73,6 +78,10 @@ class TrackView(NamedTuple):
     appeared: np.ndarray
     #: ...and when it had last been seen before that (-inf: it was born now).
     seen_before: np.ndarray
+    #: Looks unlike the target as last known (appearance.py): not the target.
+    unlike: np.ndarray
+    #: Looks like the target (cosine distance <= appearance_match): likely the target.
+    alike: np.ndarray
 
 
 @dataclass
@@ -95,6 +104,13 @@ class _Search:
     lost_id: int | None = None
     #: The last centre worked out from the companion, kept if the companion goes.
     last: tuple[float, float] | None = None
+    #: The formation: where the person is from the companion, in the companion's
+    #: walking frame (forward, left), once the companion has been seen walking...
+    body: tuple[float, float] | None = None
+    #: ...and the companion's last walking heading (rad), kept while they stand;
+    heading: float = 0.0
+    #: where the formation puts the person now (a second centre beside `last`).
+    formation: tuple[float, float] | None = None
     #: The tracks that appeared, since the search began, where the person could
     #: have been: the candidates.
     appeared_near: set[int] = field(default_factory=set)
@@ -115,6 +131,7 @@ class TargetKeeper:
         companion_radius: float,
         companion_speed_diff: float,
         companion_radius_max: float,
+        appearance_radius_max: float = 4.0,
     ) -> None:
         self.select_radius = select_radius
         self.reacquire_speed = reacquire_speed
@@ -124,6 +141,7 @@ class TargetKeeper:
         self.companion_radius = companion_radius
         self.companion_speed_diff = companion_speed_diff
         self.companion_radius_max = companion_radius_max
+        self.appearance_radius_max = appearance_radius_max
         self.target_id: int | None = None
         self._search: _Search | None = None
         #: The search that bound the target, while that track is still tentative.
@@ -180,6 +198,19 @@ class TargetKeeper:
             search.lost_id = int(tracks.ids[row])
             self._search = self._with_companion(search, tracks, self._walker(row, tracks))
         self._bound_from = None
+
+    def released(self, old_id: int, row: int, stamp: float, tracks: TrackView) -> None:
+        """The target's track (`old_id`, now row `row` under a new id) turned out to be on
+        someone else, by their looks: search for the target where the track was, with
+        that person as its companion (the target was most likely by them, hidden)."""
+        if old_id != self.target_id:
+            return
+        self.target_id = None
+        self._bound_from = None
+        x, y = tracks.xy[row].tolist()
+        vx, vy = tracks.v[row].tolist()
+        search = _Search(x, y, vx, vy, stamp, stamp - _BORN_MARGIN, reacquire=True)
+        self._search = self._with_companion(search, tracks, int(tracks.ids[row]))
 
     def confirmed(self, track_ids: np.ndarray) -> None:
         """These tracks were just confirmed: a tentative target is a person after all."""
@@ -258,8 +289,11 @@ class TargetKeeper:
             return
         if not len(tracks.ids):
             return
-        cx, cy = self._centre(search, elapsed, tracks)
+        cx, cy = self._centre(search, elapsed, tracks, stamp)
         dist = np.hypot(tracks.xy[:, 0] - cx, tracks.xy[:, 1] - cy)
+        if search.formation is not None:
+            fx, fy = search.formation
+            dist = np.minimum(dist, np.hypot(tracks.xy[:, 0] - fx, tracks.xy[:, 1] - fy))
         # Walking with a companion, the person is never far from the point carried along.
         cap = self.reacquire_radius_max if search.companion is None else self.companion_radius_max
         radius = min(self.select_radius + self.reacquire_speed * elapsed, cap)
@@ -278,15 +312,21 @@ class TargetKeeper:
             tid = int(tracks.ids[row])
             if tid != search.companion:
                 search.appeared_near.add(tid)
-        candidate = (
-            np.isin(tracks.ids, list(search.appeared_near))
-            & tracks.confirmed
-            & (tracks.rate >= self.reacquire_min_rate)
-        )
+        person = tracks.confirmed & (tracks.rate >= self.reacquire_min_rate) & ~tracks.unlike
+        candidate = np.isin(tracks.ids, list(search.appeared_near)) & person
         # Tracks already there count only as the pilot chooses: later, one that comes
-        # near the hidden person's likely place is a passer-by, not them.
+        # near the hidden person's likely place is a passer-by, not them...
         existing = dist <= self.select_radius if elapsed <= _GRACE else False
         near = existing | (candidate & (dist <= radius))
+        # ...unless it looks like the target: a lost target seen again by the camera is
+        # found by its looks wherever it walked meanwhile (up to appearance_radius_max).
+        if search.reacquire and not np.any(near):
+            reach = min(
+                self.select_radius + self.reacquire_speed * elapsed, self.appearance_radius_max
+            )
+            looks_like = person & tracks.alike & (dist <= reach)
+            looks_like[np.isin(tracks.ids, [search.companion])] = False
+            near = looks_like
         chosen = _nearest(dist, near, tracks.confirmed)
         if chosen is not None:
             self.target_id = int(tracks.ids[chosen])
@@ -296,13 +336,38 @@ class TargetKeeper:
             self.reacquired += search.reacquire
 
     @staticmethod
-    def _centre(search: _Search, elapsed: float, tracks: TrackView) -> tuple[float, float]:
-        """Where the searched-for person is likely to be now."""
+    def _centre(
+        search: _Search, elapsed: float, tracks: TrackView, stamp: float
+    ) -> tuple[float, float]:
+        """Where the searched-for person is likely to be now.
+
+        With a companion, at the same offset from them as when the search began,
+        and (`search.formation`, a second place to look) at the same place *in the
+        pair's formation*: people walking together keep their places (one behind
+        the other, side by side), so that offset is kept in the companion's
+        walking frame and turns when the pair turns. The fixed offset alone looked
+        beside the companion, after the pair turned a corner, for a person walking
+        behind them; the formation alone swings with every wobble of a slow
+        companion's heading. Either one finding the person is enough.
+        """
         if search.companion is not None:
             rows = np.flatnonzero(tracks.ids == search.companion)
             if len(rows):
                 x, y = tracks.xy[rows[0]].tolist()
+                vx, vy = tracks.v[rows[0]].tolist()
                 search.last = (search.x + x - search.cx, search.y + y - search.cy)
+                settled = stamp - float(tracks.born[rows[0]]) >= _SETTLED
+                if settled and math.hypot(vx, vy) >= _WALKING:
+                    heading = math.atan2(vy, vx)
+                    if search.body is None:
+                        dx, dy = search.last[0] - x, search.last[1] - y
+                        c, s = math.cos(heading), math.sin(heading)
+                        search.body = (c * dx + s * dy, -s * dx + c * dy)
+                    search.heading = heading
+                if search.body is not None:
+                    fx, fy = search.body
+                    c, s = math.cos(search.heading), math.sin(search.heading)
+                    search.formation = (x + c * fx - s * fy, y + s * fx + c * fy)
             if search.last is not None:
                 return search.last
         carry = min(elapsed, _CARRY)

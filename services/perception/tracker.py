@@ -51,6 +51,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from schemas.messages import Detections, Header, TargetSelection, Track, Tracks
+from services.perception.appearance import Looks, descriptors
 from services.perception.association import gnn
 from services.perception.common import ChoiceFilter, PeopleTracker, Pose2D, detection_arrays
 from services.perception.config import TrackerConfig
@@ -75,7 +76,10 @@ NEAR_RGBD = 15
 PREV_GAP = 16
 # Where the track was born (odom frame): where a track appears tells who it may be.
 BORN_X, BORN_Y = 17, 18
-_COLUMNS = 19
+# Camera frames in a row in which the person at the track looked like someone else
+# (a detection right there that its looks refused), while none was given to it.
+CONFLICTS = 19
+_COLUMNS = 20
 _LOOKS = {"laser": LOOKS_LASER, "rgbd": LOOKS_RGBD}
 
 #: What a tentative track pays on top of its cost for any detection (see step 2).
@@ -132,8 +136,10 @@ class Tracker(PeopleTracker):
             companion_radius=cfg.companion_radius,
             companion_speed_diff=cfg.companion_speed_diff,
             companion_radius_max=cfg.companion_radius_max,
+            appearance_radius_max=cfg.appearance_radius_max,
         )
         self.choices = ChoiceFilter()
+        self.looks = Looks(cfg.appearance_alpha, cfg.appearance_min_count)
         self._half_fov = math.radians(cfg.rgbd_fov_deg) / 2
         self._laser_r = np.eye(2) * cfg.laser_sigma**2
         self._seq = 0
@@ -156,7 +162,14 @@ class Tracker(PeopleTracker):
         # Confirmed tracks deleted lately, kept to be continued (see _relink): a row
         # each of id, where last seen, velocity, when last seen, when first seen.
         self._graveyard = np.zeros((0, 7))
+        # The buried tracks' looks (a row each, as the graveyard's) and how many seen.
+        self._grave_looks = np.zeros((0, 0))
+        self._grave_count = np.zeros(0)
+        # How the target looks (the running mean of its track's looks while they are
+        # known): kept while it is searched for, to tell who is and is not the target.
+        self._template: np.ndarray | None = None
         self._merge_due = False
+        self.looks.clear()
         self.target.reset()
         self.choices.reset()
 
@@ -182,6 +195,13 @@ class Tracker(PeopleTracker):
 
     def _view(self) -> TrackView:
         t, x = self.table, self.bank.x
+        cfg = self.config
+        if self._template is None:
+            unlike = alike = np.zeros(len(t), dtype=bool)
+        else:
+            far = self.looks.to_vector(self._template)
+            unlike = far > cfg.appearance_gate
+            alike = far <= cfg.appearance_match
         return TrackView(
             self.ids,
             x[:, :2],
@@ -192,6 +212,8 @@ class Tracker(PeopleTracker):
             t[:, SEEN_X : SEEN_Y + 1],
             (t[:, HIT] > 0) & (t[:, PREV_GAP] >= self.config.relink_min_gap),
             t[:, LAST_HIT] - t[:, PREV_GAP],
+            unlike,
+            alike,
         )
 
     def _target_row(self) -> np.ndarray:
@@ -222,6 +244,7 @@ class Tracker(PeopleTracker):
             if self._merge_due:
                 self._merge()
             self._continue_target(stamp)
+            self._check_target_looks(stamp)
         if self.target.searching:
             point = self.target.companionless(stamp)
             if point is not None and len(self.table):
@@ -231,6 +254,36 @@ class Tracker(PeopleTracker):
                 if occluder is not None:
                     self.target.accompany(occluder, self._view())
             self.target.resolve(stamp, self._view())
+        self._learn_template()
+
+    def _learn_template(self) -> None:
+        """The target's looks, from its track while they are known (kept while it is lost)."""
+        target = self._target_row()
+        if target.any():
+            i = int(np.flatnonzero(target)[0])
+            if self.looks.known()[i]:
+                self._template = self.looks.mean[i].copy()
+
+    def _check_target_looks(self, stamp: float) -> None:
+        """The target's track is on someone else: its person has looked otherwise for
+        `appearance_conflicts` camera frames in a row (a laser-only track can drift onto
+        a passer-by, whom the camera then sees where the track is). The track goes on
+        as that person's, under a new id, and the target is searched for, by its looks
+        and where it may have gone (TargetKeeper.released)."""
+        cfg, t = self.config, self.table
+        target = self._target_row()
+        if not target.any():
+            return
+        i = int(np.flatnonzero(target)[0])
+        if t[i, CONFLICTS] < cfg.appearance_conflicts:
+            return
+        old = int(t[i, ID])
+        t[i, ID] = self._next_id
+        t[i, CONFLICTS] = 0.0
+        self._next_id += 1
+        self.looks.forget(i)
+        self._count("target_released")
+        self.target.released(old, i, stamp, self._view())
 
     def _geometry(self, pose: Pose2D) -> None:
         """Which sensor looks at each track, from its predicted position in the robot frame."""
@@ -330,10 +383,19 @@ class Tracker(PeopleTracker):
         laser = scan.sensor == "laser"
         candidates = None if laser else np.flatnonzero(t[:, NEAR_RGBD])
         n = len(t) if candidates is None else len(candidates)
+        descs = descriptors(scan)
+        if descs is not None and self.looks.count.any() and descs.shape[1] != self.looks.dims:
+            self._count("appearance_bad_length", len(descs))
+            descs = None
+        # Cosine distances of each candidate's looks to each descriptor (NaN: unknown),
+        # and the pairs the looks refuse: that detection is someone else.
+        app = None if descs is None else self.looks.distance(self._rows(candidates), descs)
+        unlike = None if app is None else app > cfg.appearance_gate
         if n * len(z) <= _SMALL_SCAN:
-            self._scan_small(z, zr, r, conf, candidates, stamp)
+            self._scan_small(z, zr, r, conf, candidates, stamp, descs, app)
             return
         free = np.ones(len(z), dtype=bool)
+        given = np.zeros(len(t), dtype=bool)
         dist2 = None
         if n:
             iso = cfg.laser_sigma**2 if laser else None
@@ -341,9 +403,13 @@ class Tracker(PeopleTracker):
             allowed = ((d2 <= cfg.gate_chi2) | (dist2 <= cfg.gate_min_distance**2)) & (
                 dist2 <= cfg.gate_distance**2
             )
+            if unlike is not None:
+                allowed &= ~unlike
             if allowed.any():
                 tentative = t[:, CONFIRMED] == 0 if laser else t[candidates, CONFIRMED] == 0
                 cost = d2 + logdet + TENTATIVE_COST * tentative[:, None]
+                if app is not None:
+                    cost = cost + cfg.appearance_weight * np.nan_to_num(app, nan=0.0)
                 rows, cols = gnn(cost, allowed)
                 if candidates is not None:
                     rows = candidates[rows]
@@ -356,15 +422,37 @@ class Tracker(PeopleTracker):
                     t[rows, HIT] = 1.0
                     t[rows[conf[cols] >= cfg.confirm_min_confidence], GOOD] = 1.0
                     free[cols] = False
+                    given[rows] = True
+                    if descs is not None:
+                        self.looks.observe(rows, descs[cols])
+            if unlike is not None:
+                right_there = unlike & (dist2 <= cfg.gate_min_distance**2)
+                self._conflicts(self._rows(candidates), right_there, given)
         if free.any():
             if dist2 is not None and cfg.birth_exclusion > 0:
-                # A leftover this close to a track (as predicted) is a second echo of it.
-                echo = free & (dist2 < cfg.birth_exclusion**2).any(axis=0)
+                # A leftover this close to a track (as predicted) is a second echo of it,
+                # unless the track's looks say it is someone else.
+                near = dist2 < cfg.birth_exclusion**2
+                if unlike is not None:
+                    near &= ~unlike
+                echo = free & near.any(axis=0)
                 if echo.any():
                     self._count("echoes", int(echo.sum()))
                     free &= ~echo
             if free.any():
-                self._births(np.flatnonzero(free), z, zr, r, conf, stamp)
+                self._births(np.flatnonzero(free), z, zr, r, conf, stamp, descs)
+
+    def _rows(self, candidates: np.ndarray | None) -> np.ndarray:
+        return np.arange(len(self.table)) if candidates is None else candidates
+
+    def _conflicts(self, rows: np.ndarray, refused: np.ndarray, given: np.ndarray) -> None:
+        """Count, per track of `rows`, camera frames in a row whose detection right at it
+        its looks refused (`refused`, rows × detections) while it was given none."""
+        t = self.table
+        hit = given[rows]
+        clash = refused.any(axis=1) & ~hit
+        t[rows[clash], CONFLICTS] += 1.0
+        t[rows[hit], CONFLICTS] = 0.0
 
     def _scan_small(
         self,
@@ -374,6 +462,8 @@ class Tracker(PeopleTracker):
         conf: np.ndarray,
         candidates: np.ndarray | None,
         stamp: float,
+        descs: np.ndarray | None = None,
+        app: np.ndarray | None = None,
     ) -> None:
         """`_scan`'s association for a handful of pairs, one pair at a time in plain Python.
 
@@ -393,14 +483,24 @@ class Tracker(PeopleTracker):
         near = [0] * len(zs)
         echo = [False] * len(zs)
         pairs: list[tuple[float, int, int]] = []  # (cost, row, detection)
-        for i in rows:
+        # Cosine distances of looks (NaN: unknown, so no say), row by row of `rows`.
+        looks = None if app is None else app.tolist()
+        gate_app, weight = cfg.appearance_gate, cfg.appearance_weight
+        clashes: list[int] = []  # rows a detection right at them was refused by looks
+        for k, i in enumerate(rows):
             xi, yi = x[i][0], x[i][1]
             p00, p01, _, p11 = p[i]
             penalty = TENTATIVE_COST if tentative[i] else 0.0
+            seen = None if looks is None else looks[k]
             for j, ((zx, zy), (r00, r01, _, r11)) in enumerate(zip(zs, rs, strict=True)):
                 dx, dy = zx - xi, zy - yi
                 dist2 = dx * dx + dy * dy
                 near[j] += dist2 < merge2
+                far = 0.0 if seen is None else seen[j]
+                if far > gate_app:  # NaN compares false: unknown looks refuse nothing
+                    if dist2 <= min2:
+                        clashes.append(i)
+                    continue
                 echo[j] = echo[j] or dist2 < echo2
                 if dist2 > gate2:
                     continue
@@ -408,7 +508,10 @@ class Tracker(PeopleTracker):
                 det = a * d - b * b
                 d2 = (d * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
                 if d2 <= cfg.gate_chi2 or dist2 <= min2:
-                    pairs.append((d2 + math.log(det) + penalty, i, j))
+                    cost = d2 + math.log(det) + penalty
+                    if far == far:  # not NaN
+                        cost += weight * far
+                    pairs.append((cost, i, j))
         matched = _assign(pairs)
         if matched:
             if cfg.merge_distance > 0 and any(k > 1 for k in near):
@@ -419,6 +522,14 @@ class Tracker(PeopleTracker):
             good = conf[cols_m] >= cfg.confirm_min_confidence
             t[rows_m, HIT] = 1.0
             t[rows_m[good], GOOD] = 1.0
+            if descs is not None:
+                self.looks.observe(rows_m, descs[cols_m])
+        if looks is not None:
+            given = np.zeros(len(t), dtype=bool)
+            given[[i for i, _ in matched]] = True
+            refused = np.zeros((len(t), 1), dtype=bool)
+            refused[clashes] = True
+            self._conflicts(np.array(rows, dtype=np.intp), refused[rows], given)
         taken = {j for _, j in matched}
         free = [j for j in range(len(zs)) if j not in taken]
         if cfg.birth_exclusion > 0 and rows:
@@ -427,7 +538,7 @@ class Tracker(PeopleTracker):
                 self._count("echoes", len(echoes))
                 free = [j for j in free if not echo[j]]
         if free:
-            self._births(np.array(free), z, zr, r, conf, stamp)
+            self._births(np.array(free), z, zr, r, conf, stamp, descs)
 
     def _births(
         self,
@@ -437,6 +548,7 @@ class Tracker(PeopleTracker):
         r: np.ndarray,
         conf: np.ndarray,
         stamp: float,
+        descs: np.ndarray | None = None,
     ) -> None:
         """New tentative tracks at the detections left over (`free`), one per new person."""
         cfg = self.config
@@ -464,6 +576,10 @@ class Tracker(PeopleTracker):
         rows[:, NEAR_RGBD] = 1.0
         rows[:, GOOD] = conf[free] >= cfg.confirm_min_confidence
         self.table = np.concatenate([self.table, rows])
+        if descs is None:
+            self.looks.grow(k)
+        else:
+            self.looks.add(descs[free])
         self._next_id += k
         self._count("births", k)
 
@@ -601,7 +717,10 @@ class Tracker(PeopleTracker):
         lost[new_rows] = False
         graves = self._graveyard
         if len(graves):
-            graves = self._graveyard = graves[stamp - graves[:, 5] <= cfg.relink_max_age]
+            young = stamp - graves[:, 5] <= cfg.relink_max_age
+            graves = self._graveyard = graves[young]
+            self._grave_looks = self._grave_looks[young]
+            self._grave_count = self._grave_count[young]
         if not lost.any() and not len(graves):
             return absorbed
         # Where each lost track's person could be now, and how far they could have gone.
@@ -616,7 +735,7 @@ class Tracker(PeopleTracker):
         revived: list[int] = []
         for j in new_rows.tolist():
             dist = np.hypot(cx - x[j, 0], cy - x[j, 1])
-            pool = pool_all & (dist <= radius)
+            pool = pool_all & (dist <= radius) & ~self._unlike_lost(j, len(graves))
             if not pool.any():
                 continue
             i = int(np.flatnonzero(pool)[np.argmin(dist[pool])])
@@ -626,6 +745,7 @@ class Tracker(PeopleTracker):
                 grave = graves[i - len(t)]
                 new_id, old_id = int(t[j, ID]), int(grave[0])
                 t[j, ID], t[j, BORN] = grave[0], grave[6]
+                self._revive_looks(j, i - len(t))
                 revived.append(i - len(t))
                 self.target.merged(new_id, old_id)
                 self.target.revived(old_id)
@@ -639,6 +759,7 @@ class Tracker(PeopleTracker):
             t[i, MISSES] = 0.0
             t[i, RATE] = max(t[i, RATE], t[j, RATE])
             t[i, HIT : LOOKS_RGBD + 1] = t[j, HIT : LOOKS_RGBD + 1]
+            self.looks.take(i, j)
             absorbed.append(j)
             self.target.merged(int(t[j, ID]), int(t[i, ID]))
             self._count("relinked")
@@ -647,7 +768,32 @@ class Tracker(PeopleTracker):
             keep = np.ones(len(graves), dtype=bool)
             keep[revived] = False
             self._graveyard = graves[keep]
+            self._grave_looks = self._grave_looks[keep]
+            self._grave_count = self._grave_count[keep]
         return absorbed
+
+    def _unlike_lost(self, j: int, graves: int) -> np.ndarray:
+        """Whether new track `j` looks unlike each track (then each grave): not them."""
+        cfg = self.config
+        out = np.zeros(len(self.table) + graves, dtype=bool)
+        out[: len(self.table)] = (
+            self.looks.between(j, np.arange(len(self.table))) > cfg.appearance_gate
+        )
+        if graves and self.looks.known()[j] and self._grave_looks.shape[1] == self.looks.dims:
+            far = 1.0 - self._grave_looks @ self.looks.mean[j]
+            out[len(self.table) :] = (self._grave_count >= cfg.appearance_min_count) & (
+                far > cfg.appearance_gate
+            )
+        return out
+
+    def _revive_looks(self, j: int, grave: int) -> None:
+        """Track `j` is buried track `grave` come back: it takes the grave's looks if its own
+        are not known yet."""
+        if self._grave_looks.shape[1] != self.looks.dims or not self._grave_count[grave]:
+            return
+        if self.looks.count[j] < self.looks.min_count:
+            self.looks.mean[j] = self._grave_looks[grave]
+            self.looks.count[j] = self._grave_count[grave]
 
     def _continue_target(self, stamp: float) -> None:
         """The unseen target goes on as a track that appeared where the person could be.
@@ -690,6 +836,7 @@ class Tracker(PeopleTracker):
             & (t[:, RATE] >= cfg.reacquire_min_rate)
             & (dist <= radius)
             & (born_dist <= radius)
+            & ~(self.looks.between(i, np.arange(len(t))) > cfg.appearance_gate)
         )
         pool[i] = False
         if not pool.any():
@@ -703,6 +850,7 @@ class Tracker(PeopleTracker):
         t[i, MISSES] = 0.0
         t[i, RATE] = max(t[i, RATE], t[j, RATE])
         t[i, HIT : LOOKS_RGBD + 1] = t[j, HIT : LOOKS_RGBD + 1]
+        self.looks.take(i, j)
         self._count("target_continued")
         keep = np.ones(len(t), dtype=bool)
         keep[j] = False
@@ -720,10 +868,16 @@ class Tracker(PeopleTracker):
         graves[:, 5] = t[rows, LAST_HIT]
         graves[:, 6] = t[rows, BORN]
         self._graveyard = np.concatenate([self._graveyard, graves])[-64:]
+        looks = self.looks.mean[rows]
+        if self._grave_looks.shape[1] != looks.shape[1]:
+            self._grave_looks = np.zeros((len(self._grave_count), looks.shape[1]))
+        self._grave_looks = np.concatenate([self._grave_looks, looks])[-64:]
+        self._grave_count = np.concatenate([self._grave_count, self.looks.count[rows]])[-64:]
 
     def _keep(self, mask: np.ndarray) -> None:
         self.bank.keep(mask)
         self.table = self.table[mask]
+        self.looks.keep(mask)
 
     def _merge(self) -> None:
         """Two tracks on one person become one: the target, else confirmed, else older, stays."""
@@ -747,6 +901,7 @@ class Tracker(PeopleTracker):
             if keep[i] and keep[j]:
                 stay, go = (i, j) if rank(i) >= rank(j) else (j, i)
                 keep[go] = False
+                self.looks.take(stay, go)
                 self.target.merged(int(t[go, ID]), int(t[stay, ID]))
                 self._count("merged")
         self._keep(keep)
@@ -761,6 +916,7 @@ class Tracker(PeopleTracker):
         if not self.choices.is_new(selection):
             self._count("selection_refreshes")
             return
+        self._template = None  # a new choice: whoever it is, their looks are not known yet
         if selection.track_id is not None:
             self.target.select_id(selection.track_id)
         elif selection.x is not None and selection.y is not None:

@@ -75,6 +75,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from schemas.messages import Detection
+from services.sim.appearance import AppearanceConfig, AppearanceModel
 from services.sim.state import WorldState, wrap_angle
 from telesocial.config import ConfigError
 
@@ -177,6 +178,8 @@ class SensorConfig:
     laser: LaserConfig = field(default_factory=LaserConfig)
     rgbd: RgbdConfig = field(default_factory=RgbdConfig)
     odom: OdometryConfig = field(default_factory=OdometryConfig)
+    #: The RGB-D detector's appearance descriptors (services/sim/appearance.py).
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
 
 
 # -- shared geometry ------------------------------------------------------
@@ -310,12 +313,23 @@ def _random_points(
     return kept
 
 
-def _finish(rng: np.random.Generator, points: list[tuple[float, float, float]]) -> list[Detection]:
-    """Detections in a random order, confidences clipped to [0, 1]."""
-    if len(points) > 1:
-        order = rng.permutation(len(points)).tolist()
-        points = [points[k] for k in order]
-    return [Detection(x=x, y=y, confidence=min(max(conf, 0.0), 1.0)) for x, y, conf in points]
+def _finish(
+    rng: np.random.Generator,
+    points: list[tuple[float, float, float]],
+    looks: list[list[float]] | None = None,
+) -> list[Detection]:
+    """Detections in a random order, confidences clipped to [0, 1]; `looks`: a
+    descriptor per point (the RGB-D detector's), else none."""
+    order = rng.permutation(len(points)).tolist() if len(points) > 1 else list(range(len(points)))
+    return [
+        Detection(
+            x=points[k][0],
+            y=points[k][1],
+            confidence=min(max(points[k][2], 0.0), 1.0),
+            appearance=None if looks is None else looks[k],
+        )
+        for k in order
+    ]
 
 
 # -- laser ------------------------------------------------------------------
@@ -394,8 +408,14 @@ class RgbdDetector:
         # |bearing| <= half FOV  <=>  cos(bearing) = x / d >= cos(half FOV), for FOV <= 360°.
         return cfg.range_min <= d <= cfg.range_max and x >= self._cos_half_fov * d
 
-    def detect(self, state: WorldState, scene: Scene | None = None) -> list[Detection]:
-        """People in the camera's view (and rare false positives), in the robot frame."""
+    def detect(
+        self,
+        state: WorldState,
+        scene: Scene | None = None,
+        appearance: AppearanceModel | None = None,
+    ) -> list[Detection]:
+        """People in the camera's view (and rare false positives), in the robot frame;
+        with `appearance`, each with a descriptor of how they look."""
         cfg, rng = self.config, self.rng
         scene = scene or scene_of(state)
         lo, hi, cos_fov = cfg.range_min, cfg.range_max, self._cos_half_fov
@@ -412,8 +432,10 @@ class RgbdDetector:
         spurious = _random_points(rng, count, scene, lo, hi, self.half_fov) if count else []
         z = rng.standard_normal(3 * len(seen) + len(spurious)).tolist()
         points = []
+        looks: list[list[float]] = []
         for k, i in enumerate(seen):
             x, y, d = scene.people_x[i], scene.people_y[i], scene.people_dist[i]
+            person = state.people[i]
             ux, uy = x / d, y / d
             radial, lateral = self.sigma(d)
             # Noise along the ray (depth) and across it (bearing), back to x, y.
@@ -421,13 +443,16 @@ class RgbdDetector:
             x, y = x + ux * dr - uy * dt, y + uy * dr + ux * dt
             if self.in_view(x, y):
                 points.append((x, y, cfg.confidence_person + cfg.confidence_sigma * z[3 * k + 2]))
+                if appearance is not None:
+                    covered = scene.people_covered[i]
+                    looks.append(appearance.observe(person.id, person.x, person.y, d, covered))
         base = 3 * len(seen)
-        points += [
-            (x, y, cfg.confidence_random + cfg.confidence_sigma * z[base + k])
-            for k, (x, y) in enumerate(spurious)
-            if self.in_view(x, y)
-        ]
-        return _finish(rng, points)
+        for k, (x, y) in enumerate(spurious):
+            if self.in_view(x, y):
+                points.append((x, y, cfg.confidence_random + cfg.confidence_sigma * z[base + k]))
+                if appearance is not None:
+                    looks.append(appearance.spurious())
+        return _finish(rng, points, looks if appearance is not None else None)
 
 
 # -- odometry ---------------------------------------------------------------
@@ -514,10 +539,11 @@ class SensorSuite:
 
     def __init__(self, config: SensorConfig | None = None, seed: Seed = 0) -> None:
         self.config = config or SensorConfig()
-        laser, rgbd, odom = self._streams(seed)
+        laser, rgbd, odom, looks = self._streams(seed)
         self.laser = LaserDetector(self.config.laser, laser)
         self.rgbd = RgbdDetector(self.config.rgbd, rgbd)
         self.odom = OdometrySensor(self.config.odom, odom)
+        self.appearance = AppearanceModel(self.config.appearance, looks)
 
     @staticmethod
     def _streams(seed: Seed) -> list[np.random.SeedSequence]:
@@ -525,23 +551,26 @@ class SensorSuite:
         # so the same SeedSequence passed twice would give different streams.
         base = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         return [
-            np.random.SeedSequence(base.entropy, spawn_key=(*base.spawn_key, i)) for i in range(3)
+            np.random.SeedSequence(base.entropy, spawn_key=(*base.spawn_key, i)) for i in range(4)
         ]
 
     def reseed(self, seed: Seed) -> None:
-        laser, rgbd, odom = self._streams(seed)
+        laser, rgbd, odom, looks = self._streams(seed)
         self.laser.reseed(laser)
         self.rgbd.reseed(rgbd)
         self.odom.reseed(odom)
+        self.appearance.reseed(looks)
 
     def reset(self, state: WorldState) -> None:
-        """A new episode: the odom frame starts at the robot's pose."""
+        """A new episode: the odom frame starts at the robot's pose; new clothes and lights."""
         self.odom.reset(state)
+        self.appearance.reset(state)
 
     def detect(self, state: WorldState) -> tuple[list[Detection], list[Detection]]:
         """(laser, rgbd) detections of one frame, sharing one pass over the scene."""
         scene = scene_of(state)
-        return self.laser.detect(state, scene), self.rgbd.detect(state, scene)
+        looks = self.appearance if self.config.appearance.enabled else None
+        return self.laser.detect(state, scene), self.rgbd.detect(state, scene, looks)
 
     def odometry(self, state: WorldState, dt: float) -> tuple[float, float, float, float, float]:
         return self.odom.update(state, dt)
