@@ -60,6 +60,12 @@ _COMPANION_WINDOW = 1.0
 _WALKING = 0.3
 #: ...once its track is this old (s): a filter's first velocities are guesses.
 _SETTLED = 1.0
+#: A track bound beside a companion is on trial this long (s)...
+_PROBATION = 3.0
+#: ...and is not the person if it is this far (m) from the pair's place for them...
+_PROBATION_RADIUS = 1.5
+#: ...for this long (s): a passer-by who came out near the pair and walked on.
+_PROBATION_AWAY = 0.5
 
 
 class TrackView(NamedTuple):
@@ -116,6 +122,19 @@ class _Search:
     appeared_near: set[int] = field(default_factory=set)
     #: Whether the search has looked once (at the tracks born since `born_after`).
     started: bool = False
+    #: Tracks found not to be the person (they left the pair's formation): never again.
+    excluded: set[int] = field(default_factory=set)
+
+
+@dataclass
+class _Probation:
+    """A binding beside a companion, on trial: the person must keep to the pair."""
+
+    search: _Search
+    track_id: int
+    since: float
+    #: Since when the bound track has been away from where the person should be.
+    away_since: float | None = None
 
 
 class TargetKeeper:
@@ -144,6 +163,9 @@ class TargetKeeper:
         self.appearance_radius_max = appearance_radius_max
         self.target_id: int | None = None
         self._search: _Search | None = None
+        self._probation: _Probation | None = None
+        #: Bindings undone on trial (`review`): passers-by taken for the hidden person.
+        self.unbound = 0
         #: The search that bound the target, while that track is still tentative.
         self._bound_from: _Search | None = None
         self.reacquired = 0
@@ -157,10 +179,15 @@ class TargetKeeper:
         self.target_id = None
         self._search = None
         self._bound_from = None
+        self._probation = None
 
     @property
     def searching(self) -> bool:
         return self._search is not None
+
+    @property
+    def on_probation(self) -> bool:
+        return self._probation is not None
 
     # -- events ------------------------------------------------------------
 
@@ -170,6 +197,7 @@ class TargetKeeper:
         """The pilot chose the person at (x, y), odom frame; `occluder` hides that point."""
         self.target_id = None
         self._bound_from = None
+        self._probation = None
         # Tracks of the selection's own frame were there when the pilot chose: not new.
         self._search = self._with_companion(
             _Search(x, y, 0.0, 0.0, stamp, stamp, reacquire=False), tracks, occluder
@@ -180,6 +208,7 @@ class TargetKeeper:
         self.reason = "selection"
         self._search = None
         self._bound_from = None
+        self._probation = None
 
     def clear(self) -> None:
         self.reset()
@@ -189,6 +218,7 @@ class TargetKeeper:
         if int(tracks.ids[row]) != self.target_id:
             return
         self.target_id = None
+        self._probation = None
         if not tracks.confirmed[row] and self._bound_from is not None:
             self._search = self._bound_from
         else:
@@ -207,6 +237,7 @@ class TargetKeeper:
             return
         self.target_id = None
         self._bound_from = None
+        self._probation = None
         x, y = tracks.xy[row].tolist()
         vx, vy = tracks.v[row].tolist()
         search = _Search(x, y, vx, vy, stamp, stamp - _BORN_MARGIN, reacquire=True)
@@ -231,6 +262,8 @@ class TargetKeeper:
         if gone == self.target_id:
             self.target_id = kept
             self.reason = "merged"
+            if self._probation is not None:
+                self._probation.track_id = kept
 
     # -- search ------------------------------------------------------------
 
@@ -313,10 +346,12 @@ class TargetKeeper:
             if tid != search.companion:
                 search.appeared_near.add(tid)
         person = tracks.confirmed & (tracks.rate >= self.reacquire_min_rate) & ~tracks.unlike
+        excluded = np.isin(tracks.ids, list(search.excluded))
+        person &= ~excluded
         candidate = np.isin(tracks.ids, list(search.appeared_near)) & person
         # Tracks already there count only as the pilot chooses: later, one that comes
         # near the hidden person's likely place is a passer-by, not them...
-        existing = dist <= self.select_radius if elapsed <= _GRACE else False
+        existing = (dist <= self.select_radius) & ~excluded & (elapsed <= _GRACE)
         near = existing | (candidate & (dist <= radius))
         # ...unless it looks like the target: a lost target seen again by the camera is
         # found by its looks wherever it walked meanwhile (up to appearance_radius_max).
@@ -333,7 +368,50 @@ class TargetKeeper:
             self.reason = "reacquired" if search.reacquire else "selection"
             self._search = None
             self._bound_from = None if tracks.confirmed[chosen] else search
+            if search.companion is not None and not existing[chosen]:
+                self._probation = _Probation(search, self.target_id, stamp)
             self.reacquired += search.reacquire
+
+    def review(self, stamp: float, tracks: TrackView) -> None:
+        """A binding on trial: undone if the bound track leaves the pair's formation.
+
+        A person hidden behind their companion is found as a track that appears
+        beside the companion; but so is a passer-by who comes out from behind the
+        pair and walks on. For `_PROBATION` s after such a binding, a bound track
+        `_PROBATION_RADIUS` from where the person should be (either centre of
+        `_centre`) for `_PROBATION_AWAY` s is not them: the search goes on, and
+        never takes that track again.
+        """
+        trial = self._probation
+        if trial is None:
+            return
+        if self.target_id != trial.track_id or stamp - trial.since > _PROBATION:
+            self._probation = None
+            return
+        search = trial.search
+        mine = np.flatnonzero(tracks.ids == trial.track_id)
+        if not len(mine) or not np.any(tracks.ids == search.companion):
+            self._probation = None  # nobody left to judge the binding by
+            return
+        cx, cy = self._centre(search, stamp - search.since, tracks, stamp)
+        x, y = tracks.xy[mine[0]].tolist()
+        away = math.hypot(x - cx, y - cy)
+        if search.formation is not None:
+            away = min(away, math.hypot(x - search.formation[0], y - search.formation[1]))
+        if away <= _PROBATION_RADIUS:
+            trial.away_since = None
+            return
+        if trial.away_since is None:
+            trial.away_since = stamp
+        if stamp - trial.away_since < _PROBATION_AWAY:
+            return
+        search.excluded.add(trial.track_id)
+        search.appeared_near.discard(trial.track_id)
+        self.target_id = None
+        self._bound_from = None
+        self._probation = None
+        self._search = search
+        self.unbound += 1
 
     @staticmethod
     def _centre(

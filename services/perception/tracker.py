@@ -254,10 +254,19 @@ class Tracker(PeopleTracker):
                 if occluder is not None:
                     self.target.accompany(occluder, self._view())
             self.target.resolve(stamp, self._view())
+        elif self.target.on_probation and len(self.table):
+            before = self.target.unbound
+            self.target.review(stamp, self._view())
+            self._count("target_unbound", self.target.unbound - before)
         self._learn_template()
 
     def _learn_template(self) -> None:
-        """The target's looks, from its track while they are known (kept while it is lost)."""
+        """The target's looks, from its track while they are known (kept while it is lost).
+
+        Not from a binding on trial (TargetKeeper.review): it may be a passer-by.
+        """
+        if self.target.on_probation:
+            return
         target = self._target_row()
         if target.any():
             i = int(np.flatnonzero(target)[0])
@@ -452,6 +461,7 @@ class Tracker(PeopleTracker):
         hit = given[rows]
         clash = refused.any(axis=1) & ~hit
         t[rows[clash], CONFLICTS] += 1.0
+        self._count("appearance_conflicts", int(clash.sum()))
         t[rows[hit], CONFLICTS] = 0.0
 
     def _scan_small(
