@@ -114,7 +114,9 @@ def _member(info: mi.Type, value: Any) -> mi.Type:
     for t in info.types:
         if isinstance(t, mi.StructType) and isinstance(value, t.cls):
             return t
-        if isinstance(t, mi.ListType | mi.DictType):
+        if isinstance(t, mi.ListType) and isinstance(value, list):
+            return t
+        if isinstance(t, mi.DictType) and isinstance(value, dict):
             return t
     return info
 

@@ -110,7 +110,10 @@ TrackerConfig (services/perception/tracker.py):
                                             had a detection right at it that looked like
                                             someone else, and none that looked like the
                                             target: the track is on someone else; it goes on
-                                            as theirs and the target is searched for
+                                            as theirs and the target is searched for...
+    appearance_release_count   10           ...once its looks are built from this many
+                                            descriptors (a few, of a half-hidden person,
+                                            can be wrong: a false release loses the target)
 
 NaiveConfig (services/perception/naive.py), the baseline to beat:
 
@@ -209,6 +212,7 @@ class TrackerConfig:
     appearance_match: float = 0.2
     appearance_radius_max: float = 4.0
     appearance_conflicts: int = 3
+    appearance_release_count: int = 10
 
     def __post_init__(self) -> None:
         for name in (
@@ -259,6 +263,7 @@ class TrackerConfig:
         _finite("appearance_match", self.appearance_match, 0.0, 2.0)
         _finite("appearance_radius_max", self.appearance_radius_max)
         _count("appearance_conflicts", self.appearance_conflicts, 1)
+        _count("appearance_release_count", self.appearance_release_count, 1)
         _interval("laser_range", self.laser_range)
         _interval("rgbd_range", self.rgbd_range)
         _count("confirm_hits", self.confirm_hits, 1)

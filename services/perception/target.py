@@ -66,6 +66,9 @@ _PROBATION = 3.0
 _PROBATION_RADIUS = 1.5
 #: ...for this long (s): a passer-by who came out near the pair and walked on.
 _PROBATION_AWAY = 0.5
+#: A search beside a companion that found nobody for this long (s) takes the person
+#: who walks with the companion (`_walking_with`).
+_WALKER_AFTER = 3.0
 
 
 class TrackView(NamedTuple):
@@ -124,6 +127,9 @@ class _Search:
     started: bool = False
     #: Tracks found not to be the person (they left the pair's formation): never again.
     excluded: set[int] = field(default_factory=set)
+    #: Whether a track already right at the point is taken in the first `_GRACE` s (not
+    #: after a release: who is right there is the person the target was confused with).
+    grace: bool = True
 
 
 @dataclass
@@ -231,8 +237,7 @@ class TargetKeeper:
 
     def released(self, old_id: int, row: int, stamp: float, tracks: TrackView) -> None:
         """The target's track (`old_id`, now row `row` under a new id) turned out to be on
-        someone else, by their looks: search for the target where the track was, with
-        that person as its companion (the target was most likely by them, hidden)."""
+        someone else, by their looks: search for the target from where the track was."""
         if old_id != self.target_id:
             return
         self.target_id = None
@@ -241,7 +246,11 @@ class TargetKeeper:
         x, y = tracks.xy[row].tolist()
         vx, vy = tracks.v[row].tolist()
         search = _Search(x, y, vx, vy, stamp, stamp - _BORN_MARGIN, reacquire=True)
-        self._search = self._with_companion(search, tracks, int(tracks.ids[row]))
+        # Not taken back at once for being right there, but not ruled out: its looks are
+        # learnt again from what the camera sees now, and if they are the target's after
+        # all (the clash was a neighbour's detection), the search takes it by its looks.
+        search.grace = False
+        self._search = search
 
     def confirmed(self, track_ids: np.ndarray) -> None:
         """These tracks were just confirmed: a tentative target is a person after all."""
@@ -352,25 +361,60 @@ class TargetKeeper:
         # Tracks already there count only as the pilot chooses: later, one that comes
         # near the hidden person's likely place is a passer-by, not them...
         existing = (dist <= self.select_radius) & ~excluded & (elapsed <= _GRACE)
+        existing &= search.grace
         near = existing | (candidate & (dist <= radius))
         # ...unless it looks like the target: a lost target seen again by the camera is
         # found by its looks wherever it walked meanwhile (up to appearance_radius_max).
-        if search.reacquire and not np.any(near):
+        by_looks = search.reacquire and not np.any(near)
+        if by_looks:
             reach = min(
                 self.select_radius + self.reacquire_speed * elapsed, self.appearance_radius_max
             )
             looks_like = person & tracks.alike & (dist <= reach)
             looks_like[np.isin(tracks.ids, [search.companion])] = False
             near = looks_like
+        if not np.any(near) and elapsed >= _WALKER_AFTER:
+            near = self._walking_with(search, tracks, stamp, person, dist)
         chosen = _nearest(dist, near, tracks.confirmed)
         if chosen is not None:
             self.target_id = int(tracks.ids[chosen])
             self.reason = "reacquired" if search.reacquire else "selection"
             self._search = None
             self._bound_from = None if tracks.confirmed[chosen] else search
-            if search.companion is not None and not existing[chosen]:
+            if search.companion is not None and not existing[chosen] and not by_looks:
                 self._probation = _Probation(search, self.target_id, stamp)
             self.reacquired += search.reacquire
+
+    def _walking_with(
+        self, search: _Search, tracks: TrackView, stamp: float, person: np.ndarray, dist: np.ndarray
+    ) -> np.ndarray:
+        """Tracks that walk with the search's companion: near them, at their velocity.
+
+        When nobody appeared where the hidden person should be (they came out of
+        hiding while the search looked elsewhere, or under another track's id), the
+        one who keeps pace with the companion, a track old enough for its velocity
+        to mean something, within `reacquire_radius_max` of the search's centre, is
+        the best guess, if it was born since the search began (who was there then
+        is someone else: the person was hidden); the binding is on trial (`review`)
+        like any other beside a companion.
+        """
+        none = np.zeros(len(tracks.ids), dtype=bool)
+        rows = np.flatnonzero(tracks.ids == search.companion)
+        if search.companion is None or not len(rows):
+            return none
+        c = rows[0]
+        v = tracks.v[c]
+        if math.hypot(*v.tolist()) < _WALKING:
+            return none  # standing people: velocity says nothing about who is with whom
+        near_companion = np.hypot(*(tracks.xy - tracks.xy[c]).T) <= self.companion_radius
+        keeps_pace = np.hypot(*(tracks.v - v).T) <= self.companion_speed_diff
+        settled = stamp - tracks.born >= _SETTLED
+        # Not one already there when the search began: the person was hidden then.
+        new = tracks.born > search.born_after
+        out = person & near_companion & keeps_pace & settled & new
+        out &= dist <= self.reacquire_radius_max
+        out[c] = False
+        return out
 
     def review(self, stamp: float, tracks: TrackView) -> None:
         """A binding on trial: undone if the bound track leaves the pair's formation.

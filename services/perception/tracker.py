@@ -270,7 +270,7 @@ class Tracker(PeopleTracker):
         target = self._target_row()
         if target.any():
             i = int(np.flatnonzero(target)[0])
-            if self.looks.known()[i]:
+            if self.looks.known()[i] and self.table[i, CONFIRMED]:
                 self._template = self.looks.mean[i].copy()
 
     def _check_target_looks(self, stamp: float) -> None:
@@ -285,6 +285,9 @@ class Tracker(PeopleTracker):
             return
         i = int(np.flatnonzero(target)[0])
         if t[i, CONFLICTS] < cfg.appearance_conflicts:
+            return
+        if self.looks.count[i] < cfg.appearance_release_count:
+            t[i, CONFLICTS] = 0.0  # its looks are not known well enough to overrule position
             return
         old = int(t[i, ID])
         t[i, ID] = self._next_id
@@ -433,7 +436,7 @@ class Tracker(PeopleTracker):
                     free[cols] = False
                     given[rows] = True
                     if descs is not None:
-                        self.looks.observe(rows, descs[cols])
+                        self._learn_looks(rows, descs[cols])
             if unlike is not None:
                 right_there = unlike & (dist2 <= cfg.gate_min_distance**2)
                 self._conflicts(self._rows(candidates), right_there, given)
@@ -450,6 +453,29 @@ class Tracker(PeopleTracker):
                     free &= ~echo
             if free.any():
                 self._births(np.flatnonzero(free), z, zr, r, conf, stamp, descs)
+
+    def _learn_looks(self, rows: np.ndarray, descs: np.ndarray) -> None:
+        """Tracks `rows` were given camera detections with `descs`: learn their looks, but
+        not from a person partly behind a nearer track (the camera's crop then holds some
+        of the person in front: their looks would be learnt as this one's)."""
+        n0 = len(self._range)
+        clear = np.ones(len(rows), dtype=bool)
+        if n0 > 1:
+            r = self.config.person_radius
+            confirmed = self.table[:n0, CONFIRMED] > 0
+            for k, i in enumerate(rows.tolist()):
+                if i >= n0:
+                    continue
+                d, phi = self._range[i], self._bearing[i]
+                gap = np.abs((self._bearing - phi + math.pi) % (2 * math.pi) - math.pi)
+                reach = np.arcsin(np.minimum(r / np.maximum(self._range, r), 1.0))
+                reach += math.asin(min(r / max(d, r), 1.0))
+                front = confirmed & (self._range < d) & (gap < reach)
+                front[i] = False
+                clear[k] = not front.any()
+        if clear.any():
+            self.looks.observe(rows[clear], descs[clear])
+        self._count("appearance_skipped_hidden", int((~clear).sum()))
 
     def _rows(self, candidates: np.ndarray | None) -> np.ndarray:
         return np.arange(len(self.table)) if candidates is None else candidates
@@ -533,7 +559,7 @@ class Tracker(PeopleTracker):
             t[rows_m, HIT] = 1.0
             t[rows_m[good], GOOD] = 1.0
             if descs is not None:
-                self.looks.observe(rows_m, descs[cols_m])
+                self._learn_looks(rows_m, descs[cols_m])
         if looks is not None:
             given = np.zeros(len(t), dtype=bool)
             given[[i for i, _ in matched]] = True
