@@ -154,5 +154,5 @@ def test_a_passer_by_taken_for_the_hidden_person_is_let_go_and_the_person_found(
     assert passer_id is not None, "the passer-by was never taken: the test shows nothing"
     assert tracker.stats.get("target_unbound") == 1
     assert out.target_id not in (None, passer_id)
-    marked = [x for x in out.tracks if x.is_target][0]
+    marked = next(x for x in out.tracks if x.is_target)
     assert math.dist((marked.x, marked.y), (3.0, -1.5 + 0.8 * 6.9)) < 0.3
