@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import copy
 from functools import cache
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 import msgspec
 
@@ -45,15 +45,37 @@ def encode(message: Message, *, check: bool = True) -> bytes:
     return _encoder.encode(message)
 
 
+class Decoder(Generic[M]):
+    """`decode` for one message type, bound once: a subscriber keeps one, so that a
+    message costs the msgspec decode alone (no cache lookup by type)."""
+
+    __slots__ = ("_decode", "type")
+
+    def __init__(self, message_type: type[M]) -> None:
+        self.type = message_type
+        self._decode = _decoder(message_type).decode
+
+    def decode(self, data: bytes | bytearray | memoryview) -> M:
+        """Decode JSON bytes into the type; anything else raises SchemaError."""
+        try:
+            return self._decode(data)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            raise SchemaError.from_msgspec(self.type.schema_name, exc) from None
+        except (TypeError, ValueError, RecursionError) as exc:
+            # Not bytes at all, or input pathological enough to trip the parser.
+            reason = str(exc) or type(exc).__name__
+            raise SchemaError(self.type.schema_name, "", reason) from None
+
+
+@cache
+def decoder(message_type: type[M]) -> Decoder[M]:
+    """The (one) bound Decoder of a message type."""
+    return Decoder(message_type)
+
+
 def decode(data: bytes | bytearray | memoryview, message_type: type[M]) -> M:
     """Decode JSON bytes into `message_type`; anything else raises SchemaError."""
-    try:
-        return _decoder(message_type).decode(data)
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        raise SchemaError.from_msgspec(message_type.schema_name, exc) from None
-    except (TypeError, ValueError, RecursionError) as exc:
-        # Not bytes at all, or input pathological enough to trip the parser.
-        raise SchemaError(message_type.schema_name, "", str(exc) or type(exc).__name__) from None
+    return decoder(message_type).decode(data)
 
 
 def type_for(schema_name: str) -> type[Message]:

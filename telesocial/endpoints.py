@@ -1,10 +1,12 @@
 """The declared things of a Node: publishers, subscriptions, queryables, liveliness watches.
 
-Each one that receives runs the same pattern: Zenoh's callback thread only
-copies the sample into a bounded Inbox; decoding and the user's handler run on
-a worker thread of that endpoint. Zenoh runs every callback of a session on a
-few shared threads, so a handler that took 100 ms there would delay every
-other subscriber of the process.
+Each one that receives runs the same pattern: the callback only copies the
+sample into a bounded Inbox; decoding and the user's handler run on a worker
+thread of that endpoint. The callback's thread (zenoh-python's, one per
+callback) is fed by a blocking FIFO, so a handler that took 100 ms there would
+end up stalling every other subscriber of the session (telesocial/inbox.py).
+A typed subscription whose handler has proved fast runs it on the callback's
+thread instead, saving a thread hand-off per message (`_Worker`).
 
 State topics (schemas/topics.py) go through Zenoh's advanced publisher and
 subscriber (zenoh-ext): the publisher caches its last sample and announces
@@ -22,12 +24,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import zenoh
 import zenoh.ext
 
-from schemas.codec import decode, encode
+from schemas.codec import decoder, encode
 from schemas.errors import SchemaError
 from schemas.messages import Message
 from schemas.topics import Topic
@@ -49,6 +51,15 @@ _PRIORITY = {
 
 #: How long a worker waits between looks at the stop flag.
 _POLL = 0.1
+#: A subscription handler that takes at most this long (wall time) may run on its
+#: callback's thread ... (2 ms: a tenth of a 50 Hz topic's period. Wall time counts
+#: waits for the GIL too, up to its 5 ms switch interval, so in a busy process a fast
+#: handler is sent back now and then; it returns after its next streak.)
+INLINE_MAX = 0.002
+#: ... once it took no longer this many calls in a row on its own worker. Each
+#: demotion (a call on the callback's thread took longer) doubles it, up to `_PROMOTE_CAP`.
+PROMOTE_AFTER = 64
+_PROMOTE_CAP = 1 << 16
 
 
 def encoding_for(message_type: type[Message]) -> zenoh.Encoding:
@@ -61,9 +72,12 @@ def _schema_of(encoding: str) -> str:
     return encoding.partition(";")[2]
 
 
-@dataclass(frozen=True)
-class RawSample:
-    """A sample as it came off Zenoh, for wildcard consumers (monitor, recorder)."""
+class RawSample(NamedTuple):
+    """A sample as it came off Zenoh, for wildcard consumers (monitor, recorder).
+
+    A NamedTuple, not a frozen dataclass: one is made per message on Zenoh's
+    thread, and a tuple is built in C (a frozen dataclass sets each field
+    through object.__setattr__)."""
 
     key: str
     payload: bytes
@@ -186,18 +200,43 @@ class Publisher(Generic[M]):
 
 
 class _Worker(Generic[T]):
-    """An Inbox fed by a Zenoh callback and emptied by a thread of its own."""
+    """An Inbox fed by a Zenoh callback and emptied by a thread of its own.
+
+    Adaptive (`adaptive=True`, typed subscriptions with a handler): the worker
+    times each call; a handler that stayed under `INLINE_MAX` for
+    `PROMOTE_AFTER` calls in a row is then called on the callback's thread directly
+    (the inbox passes items through), saving the thread hand-off, a futex wake
+    and a GIL switch per message. The first call there that takes longer sends
+    it back to its worker, and it must then be fast for twice as many calls
+    before it comes back. A handler that is slow from the start never leaves
+    its worker. The callback's thread is this subscription's own (zenoh-python
+    gives each callback one), so a handler running there delays no other
+    subscription; what it gives up while there is the drop-oldest ring: its
+    samples wait in zenoh-python's FIFO (256) instead. The case not covered: a
+    handler fast for `PROMOTE_AFTER` calls that then blocks for good holds its
+    callback thread, and once that FIFO is full, Zenoh's receiving thread.
+    One call at a time, whichever thread makes it (`_call`).
+    """
 
     key: str
     _zenoh: Any  # the zenoh subscriber or queryable feeding the inbox
 
-    def __init__(self, capacity: int, stop: threading.Event, threaded: bool) -> None:
+    def __init__(
+        self, capacity: int, stop: threading.Event, threaded: bool, *, adaptive: bool = False
+    ) -> None:
         self.inbox: Inbox[T] = Inbox(capacity)
         self._stop = stop
         self.handled = 0
         self.rejected = 0
         self.errors = 0
         self._warn_error = RateLimitedLog(log)
+        self._adaptive = adaptive
+        self._call = threading.Lock()
+        self._streak = 0  # calls in a row on the worker under INLINE_MAX
+        self._promote_after = PROMOTE_AFTER
+        #: Times the handler went to the callback's thread, and came back from it.
+        self.promoted = 0
+        self.demoted = 0
         self._thread: threading.Thread | None = None
         if threaded:
             name = f"{type(self).__name__}-{self.key}"
@@ -210,14 +249,38 @@ class _Worker(Generic[T]):
     def _work(self) -> None:
         while not (self._stop.is_set() or self.inbox.closed):
             item = self.inbox.get(timeout=_POLL)
-            if item is None:
-                continue
+            if item is not None:
+                self._handle(item, inline=False)
+
+    def _handle(self, item: T, inline: bool) -> None:
+        """Process one item, counting errors; timed, when adaptive, to choose the thread."""
+        with self._call:
+            started = time.perf_counter()
             try:
                 self._process(item)
             except Exception:
                 self.errors += 1
                 self._warn_error(logging.ERROR, "handler for %s failed", self.key)
                 log.debug("handler traceback", exc_info=True)
+            took = time.perf_counter() - started
+        if self._adaptive:
+            self._judge(took, inline)
+
+    def _judge(self, took: float, inline: bool) -> None:
+        if took > INLINE_MAX:
+            self._streak = 0
+            if inline and self.inbox.passing:
+                self.inbox.pass_through(False)
+                self.demoted += 1
+                self._promote_after = min(self._promote_after * 2, _PROMOTE_CAP)
+            return
+        if inline:
+            return
+        self._streak += 1
+        if self._streak >= self._promote_after and not self._stop.is_set():
+            self._streak = 0
+            if self.inbox.pass_through(True):
+                self.promoted += 1
 
     def join(self, timeout: float) -> None:
         if self._thread is not None and self._thread.is_alive():
@@ -269,24 +332,49 @@ class Subscription(_Worker[RawSample], Generic[M]):
         self.type = message_type
         self._handler = handler
         self._warn_reject = RateLimitedLog(log)
-        super().__init__(capacity, stop, threaded=handler is not None)
+        self._decoder = decoder(message_type)
+        #: What our publishers send: compared as zenoh objects, no string made per message.
+        self._encoding = encoding_for(message_type)
+        self._encoding_name = str(self._encoding)
+        threaded = handler is not None
+        super().__init__(capacity, stop, threaded, adaptive=threaded)
         if state:
             # The publishers' cached last sample now, and that of any publisher seen later.
             self._zenoh = zenoh.ext.declare_advanced_subscriber(
                 session,
                 full_key,
-                lambda s: self.inbox.put(_raw(s)),
+                self._on_sample,
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
             )
         else:
-            self._zenoh = session.declare_subscriber(full_key, lambda s: self.inbox.put(_raw(s)))
+            self._zenoh = session.declare_subscriber(full_key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """zenoh-python calls this on a thread of this subscription's own, one sample
+        at a time: a fast handler runs right here (see _Worker), the others' items are
+        copied out into the inbox, for the worker."""
+        # The key is ours (a table topic has no wildcard), and the encoding nearly
+        # always our publishers': compared as zenoh objects, no string made.
+        encoding = sample.encoding
+        name = self._encoding_name if encoding == self._encoding else str(encoding)
+        inbox = self.inbox
+        # Read without the inbox's lock: only this thread puts, and only the worker,
+        # idle then, turns passing on (under the lock, with nothing queued).
+        if inbox.passing:
+            inbox.received += 1
+            self._handle(RawSample(self.key, sample.payload.to_bytes(), name, 0.0), inline=True)
+            return
+        raw = RawSample(self.key, sample.payload.to_bytes(), name, time.time())
+        if inbox.put(raw):  # it started passing since we looked
+            self._handle(raw, inline=True)
 
     def _decode(self, raw: RawSample) -> M | None:
-        schema = _schema_of(raw.encoding)
         try:
-            if schema and schema != self.type.schema_name:
-                raise SchemaError(self.type.schema_name, "", f"encoding names {schema!r}")
-            return decode(raw.payload, self.type)
+            if raw.encoding is not self._encoding_name:
+                schema = _schema_of(raw.encoding)
+                if schema and schema != self.type.schema_name:
+                    raise SchemaError(self.type.schema_name, "", f"encoding names {schema!r}")
+            return self._decoder.decode(raw.payload)
         except SchemaError as exc:
             self.rejected += 1
             self._warn_reject(logging.WARNING, "rejected a message on %s: %s", raw.key, exc)

@@ -2,8 +2,10 @@
 
 Zenoh stays at this edge: a service builds its library objects, hands their
 methods to `subscribe`/`every`, and calls `run()`. Everything a handler does
-runs on a worker thread of its own endpoint (telesocial/endpoints.py), never
-on Zenoh's callback threads, so one slow handler cannot stall the others.
+runs on a thread of its own endpoint (telesocial/endpoints.py), never on
+Zenoh's receiving threads, so one slow handler cannot stall the others: a
+worker thread behind a bounded inbox, or, once the handler has proved fast,
+the subscription's own callback thread, which saves a hand-off per message.
 """
 
 from __future__ import annotations
@@ -304,7 +306,10 @@ class Node:
         """Subscribe to a table topic; typed messages go to `handler` on a worker.
 
         Without a handler, pull with `recv()`/`latest()`. `capacity` bounds the
-        queue; when it is full the oldest message is dropped and counted.
+        queue; when it is full the oldest message is dropped and counted. A
+        handler that stays under 2 ms runs on the subscription's callback thread
+        instead, with no queue of ours (endpoints.INLINE_MAX, `_Worker`); calls
+        of one handler never overlap, whichever thread makes them.
         """
         spec = topic(name)
         sub = Subscription(

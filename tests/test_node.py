@@ -9,6 +9,8 @@ import pytest
 import zenoh
 
 from schemas import Header, SchemaError, Twist
+from telesocial import endpoints
+from telesocial.inbox import Inbox
 from telesocial.loop import RateLoop
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
@@ -286,3 +288,55 @@ def test_a_service_announces_itself_when_ready_not_when_open(zargs: ZenohArgs) -
             assert ("loader", True) not in seen  # still loading: not serving yet
             loader.ready()
             assert wait_for(lambda: ("loader", True) in seen, timeout=3.0)
+
+
+def test_an_inbox_passes_items_through_only_when_nothing_waits() -> None:
+    inbox: Inbox[int] = Inbox(2)
+    assert inbox.put(1) is False and inbox.put(2) is False and inbox.put(3) is False
+    assert (inbox.received, inbox.dropped, len(inbox)) == (3, 1, 2)
+    # Queued items would be overtaken by ones handled at once: refused.
+    assert inbox.pass_through(True) is False
+    assert inbox.drain() == [2, 3]
+    assert inbox.pass_through(True) is True
+    assert inbox.put(4) is True  # counted, not queued: the caller handles it
+    assert (inbox.received, len(inbox)) == (4, 0)
+    assert inbox.pass_through(False) is False
+    assert inbox.put(5) is False and inbox.get(timeout=0) == 5
+    inbox.close()
+    assert inbox.put(6) is False and inbox.get(timeout=0) is None and len(inbox) == 0
+
+
+def test_a_fast_handler_moves_to_the_callback_thread_and_a_slow_call_sends_it_back(
+    zargs: ZenohArgs, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(endpoints, "PROMOTE_AFTER", 5)
+    got: list[tuple[float, str]] = []
+
+    def handler(msg: Twist) -> None:
+        if msg.v < 0:
+            time.sleep(10 * endpoints.INLINE_MAX)  # slow by construction
+        got.append((msg.v, threading.current_thread().name))
+
+    with make_node("pub", zargs) as pub, make_node("sub", zargs) as sub:
+        fast = sub.subscribe("policy/cmd_vel", handler, capacity=1000)
+        time.sleep(0.3)
+        sent = 0
+        # A noisy machine may count a call slow now and then: send until it moved.
+        while not fast.inbox.passing and sent < 500:
+            pub.publish("policy/cmd_vel", twist(float(sent)))
+            sent += 1
+            wait_for(lambda n=sent: len(got) == n)
+        assert fast.inbox.passing and fast.promoted >= 1
+        demoted = fast.demoted
+        pub.publish("policy/cmd_vel", twist(-1.0))
+        assert wait_for(lambda: len(got) == sent + 1)
+        assert fast.demoted == demoted + 1 and not fast.inbox.passing
+        pub.publish("policy/cmd_vel", twist(1e6))
+        assert wait_for(lambda: len(got) == sent + 2)
+        stats = fast.stats()
+    values = [v for v, _ in got]
+    assert values == [float(i) for i in range(sent)] + [-1.0, 1e6]  # in order, none lost
+    worker = f"Subscription-{fast.key}"
+    assert got[-2][1] != worker  # the slow call ran where the fast ones had moved
+    assert got[-1][1] == worker  # and the next one back on the worker
+    assert stats["received"] == stats["handled"] == sent + 2 and stats["dropped"] == 0
