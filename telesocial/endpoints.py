@@ -356,17 +356,41 @@ class Subscription(_Worker[RawSample], Generic[M]):
         # The key is ours (a table topic has no wildcard), and the encoding nearly
         # always our publishers': compared as zenoh objects, no string made.
         encoding = sample.encoding
-        name = self._encoding_name if encoding == self._encoding else str(encoding)
+        ours = encoding == self._encoding
         inbox = self.inbox
         # Read without the inbox's lock: only this thread puts, and only the worker,
         # idle then, turns passing on (under the lock, with nothing queued).
-        if inbox.passing:
+        if inbox.passing and ours:
             inbox.received += 1
-            self._handle(RawSample(self.key, sample.payload.to_bytes(), name, 0.0), inline=True)
+            self._deliver(sample.payload.to_bytes())
             return
+        name = self._encoding_name if ours else str(encoding)
         raw = RawSample(self.key, sample.payload.to_bytes(), name, time.time())
-        if inbox.put(raw):  # it started passing since we looked
+        if inbox.put(raw):  # passing (another encoding), or it started since we looked
             self._handle(raw, inline=True)
+
+    def _deliver(self, payload: bytes) -> None:
+        """`_handle(raw, inline=True)` for a sample in our own encoding, in one frame
+        instead of four (`_handle`, `_process`, `_decode`, no RawSample): on the
+        control path every message comes this way, and each frame costs when cold."""
+        with self._call:
+            started = time.perf_counter()
+            try:
+                message = self._decoder.decode(payload)
+            except SchemaError as exc:
+                self.rejected += 1
+                self._warn_reject(logging.WARNING, "rejected a message on %s: %s", self.key, exc)
+                return
+            try:
+                self._handler(message)  # type: ignore[misc]  # passing: there is one
+                self.handled += 1
+            except Exception:
+                self.errors += 1
+                self._warn_error(logging.ERROR, "handler for %s failed", self.key)
+                log.debug("handler traceback", exc_info=True)
+            took = time.perf_counter() - started
+        if took > INLINE_MAX:
+            self._judge(took, inline=True)
 
     def _decode(self, raw: RawSample) -> M | None:
         try:
