@@ -17,6 +17,15 @@ code (`start(node, ns)`) on raw zenoh-python relays (bench/raw_node.py): the
 same computation with none of the Node's plumbing; and ours with safety on its
 20 Hz timer alone (`tick_on_command: false`, how it was before), to show what
 that wait cost. The ratios of ours against the floor are printed.
+
+This script's own publishers use zenoh's defaults (DROP, 2-batch tx queues,
+1 ms before a drop): on a busy machine the third and fourth of a frame's four
+back-to-back puts, the scans, are sometimes dropped before the router, and a
+frame missing a scan goes out after perception's `frame_wait` (50 ms), or not
+at all. That hits every kind alike, by chance, and sets the p99 when it
+happens; so each round also counts the frames that lost a scan before the
+stack (seen from a client session of its own), and a last row gives the whole
+chain over the frames whose scans all arrived.
 """
 
 from __future__ import annotations
@@ -137,6 +146,33 @@ class Listener:
             sub.undeclare()
 
 
+class Delivered:
+    """The scans that reached the router, seen from a client session of its own (a link
+    like the services'): a frame missing one here was lost before the stack had it,
+    in this script's own publisher (zenoh's DROP, 2-batch tx queues by default), and
+    waits for perception's `frame_wait` whichever stack runs."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.scans: set[tuple[str, float]] = set()
+        self._session = open_session(endpoint)
+        self._subs = [
+            self._session.declare_subscriber(f"{ROBOT}/sensors/{name}", self._on_scan)
+            for name in ("laser", "rgbd")
+        ]
+
+    def _on_scan(self, s: zenoh.Sample) -> None:
+        scan = decode(s.payload.to_bytes(), Detections)
+        self.scans.add((scan.sensor, scan.header.stamp))
+
+    def complete(self, stamp: float) -> bool:
+        return ("laser", stamp) in self.scans and ("rgbd", stamp) in self.scans
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._session.close()
+
+
 def play(session: zenoh.Session, frames: list, listener: Listener) -> dict[float, float]:
     """Publish the frames at 10 Hz, each with a fresh stamp; stamp -> send time."""
     sent: dict[float, float] = {}
@@ -174,9 +210,13 @@ def play(session: zenoh.Session, frames: list, listener: Listener) -> dict[float
     return sent
 
 
-def hops(sent: dict[float, float], heard: Listener) -> dict[str, list[float]]:
+def hops(
+    sent: dict[float, float], heard: Listener, only: set[float] | None = None
+) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {h: [] for h in HOPS}
     for stamp, t0 in sent.items():
+        if only is not None and stamp not in only:
+            continue
         t1, t2, t3 = heard.tracks.get(stamp), heard.policy.get(stamp), heard.base.get(stamp)
         if t1 is None or t2 is None or t3 is None:
             continue
@@ -216,6 +256,10 @@ def main() -> None:
     session = open_session(endpoint)
     results: dict[str, dict[str, list[float]]] = {k: {h: [] for h in HOPS} for k in KINDS}
     heard_of: dict[str, list[int]] = {k: [] for k in KINDS}
+    #: The whole chain over the frames whose scans all reached the router, and how
+    #: many frames lost a scan before it (the `Delivered` docstring says why).
+    whole_delivered: dict[str, list[float]] = {k: [] for k in KINDS}
+    lost_before: dict[str, list[int]] = {k: [] for k in KINDS}
     try:
         for r in range(ns.rounds):
             for kind in KINDS if r % 2 == 0 else tuple(reversed(KINDS)):
@@ -223,16 +267,22 @@ def main() -> None:
                 try:
                     wait_ready(session, frames, kind, log_dir)
                     heard = Listener(session)
+                    delivered = Delivered(endpoint)
                     sent = play(session, frames, heard)
                     heard.close()
+                    delivered.close()
                 finally:
                     stop_stack(procs)
                 got = hops(sent, heard)
                 heard_of[kind].append(len(got["whole chain"]))
                 for h in HOPS:
                     results[kind][h] += got[h]
+                complete = {stamp for stamp in sent if delivered.complete(stamp)}
+                lost_before[kind].append(len(sent) - len(complete))
+                whole_delivered[kind] += hops(sent, heard, complete)["whole chain"]
                 print(
-                    f"round {r + 1} {kind}: {len(got['whole chain'])}/{len(sent)} frames traced",
+                    f"round {r + 1} {kind}: {len(got['whole chain'])}/{len(sent)} frames traced, "
+                    f"{len(sent) - len(complete)} lost a scan before the stack",
                     file=sys.stderr,
                 )
     finally:
@@ -249,7 +299,28 @@ def main() -> None:
         cells = "".join(f"{row[k][0]:>9.2f} /{row[k][1]:>7.2f}" for k in KINDS)
         ours, floor = row["ours"], row["floor"]
         print(f"{h:<18}{cells}  {ours[0] / floor[0]:>6.2f} /{ours[1] / floor[1]:>6.2f}")
-    print(json.dumps({"frames": ns.frames, "rounds": ns.rounds, "traced": heard_of, **summary}))
+    row = {k: (pct(whole_delivered[k], 0.5), pct(whole_delivered[k], 0.99)) for k in KINDS}
+    cells = "".join(f"{row[k][0]:>9.2f} /{row[k][1]:>7.2f}" for k in KINDS)
+    ours, floor = row["ours"], row["floor"]
+    print(f"{'  every scan in':<18}{cells}  {ours[0] / floor[0]:>6.2f} /{ours[1] / floor[1]:>6.2f}")
+    print(
+        "frames that lost a scan before the stack, per round: "
+        + ", ".join(f"{k} {lost_before[k]}" for k in KINDS)
+    )
+    summary["whole chain, every scan delivered"] = {
+        f"{k} {q}": v for k, pair in row.items() for q, v in zip(QS, pair, strict=True)
+    }
+    print(
+        json.dumps(
+            {
+                "frames": ns.frames,
+                "rounds": ns.rounds,
+                "traced": heard_of,
+                "lost_before_the_stack": lost_before,
+                **summary,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":
