@@ -156,3 +156,25 @@ def test_a_passer_by_taken_for_the_hidden_person_is_let_go_and_the_person_found(
     assert out.target_id not in (None, passer_id)
     marked = next(x for x in out.tracks if x.is_target)
     assert math.dist((marked.x, marked.y), (3.0, -1.5 + 0.8 * 6.9)) < 0.3
+
+
+def test_who_keeps_pace_with_the_companion_is_taken_but_not_someone_there_from_the_start() -> None:
+    """Nobody comes out where the hidden person should be (0.6 m behind the companion);
+    after a while the one who walks with the companion, seen first 1.3 m to their side, is
+    taken. A walker beside the pair
+    since before the pilot chose (so not the hidden person) never is."""
+    tracker = Tracker()
+    early_id = None
+    for k in range(80):
+        t = k * DT
+        companion = (2.0, -1.5 + 0.8 * t)
+        people = [(*companion, None), (1.8, companion[1] + 1.2, None)]  # the early walker
+        if k >= 35:
+            people.append((2.3, companion[1] - 1.3, None))
+        out = tracker.step(t, POSE, both(t, people), select(2.6, -1.5) if k == 0 else None)
+        if k == 30:
+            early_id = next(x.id for x in out.tracks if abs(x.x - 1.8) < 0.3)
+            assert out.target_id is None
+        assert early_id is None or out.target_id != early_id
+    marked = next(x for x in out.tracks if x.is_target)
+    assert math.dist((marked.x, marked.y), (2.3, -1.5 + 0.8 * 7.9 - 1.3)) < 0.3
