@@ -66,9 +66,14 @@ _PROBATION = 3.0
 _PROBATION_RADIUS = 1.5
 #: ...for this long (s): a passer-by who came out near the pair and walked on.
 _PROBATION_AWAY = 0.5
+#: ...and this far from the companion (a pair that changes formation can stand 1.6 m
+#: apart; a passer-by walking on at 1 m/s is farther within the trial).
+_PROBATION_APART = 2.0
 #: A search beside a companion that found nobody for this long (s) takes the person
 #: who walks with the companion (`_walking_with`).
 _WALKER_AFTER = 3.0
+#: How long a track let go on trial stays ruled out (s).
+_EXCLUDED = 5.0
 
 
 class TrackView(NamedTuple):
@@ -123,10 +128,13 @@ class _Search:
     #: The tracks that appeared, since the search began, where the person could
     #: have been: the candidates.
     appeared_near: set[int] = field(default_factory=set)
+    #: The tracks that appeared anywhere since the search began (found by looks).
+    appeared_any: set[int] = field(default_factory=set)
     #: Whether the search has looked once (at the tracks born since `born_after`).
     started: bool = False
-    #: Tracks found not to be the person (they left the pair's formation): never again.
-    excluded: set[int] = field(default_factory=set)
+    #: Tracks found not to be the person (they left the pair): not taken again for
+    #: `_EXCLUDED` s (by then a passer-by is far; a wrong call can be undone).
+    excluded: dict[int, float] = field(default_factory=dict)
     #: Whether a track already right at the point is taken in the first `_GRACE` s (not
     #: after a release: who is right there is the person the target was confused with).
     grace: bool = True
@@ -350,11 +358,14 @@ class TargetKeeper:
         # A track seen again counts only if it had gone unseen by the time the search
         # began (it may be the hidden person); one seen meanwhile is someone else.
         hidden_since = tracks.seen_before <= search.since + _COMPANION_WINDOW
-        for row in np.flatnonzero(appeared & hidden_since & (dist <= radius)).tolist():
+        new_here = appeared & hidden_since
+        for row in np.flatnonzero(new_here & (dist <= radius)).tolist():
             tid = int(tracks.ids[row])
             if tid != search.companion:
                 search.appeared_near.add(tid)
+        search.appeared_any.update(tracks.ids[new_here].tolist())
         person = tracks.confirmed & (tracks.rate >= self.reacquire_min_rate) & ~tracks.unlike
+        search.excluded = {k: v for k, v in search.excluded.items() if stamp - v < _EXCLUDED}
         excluded = np.isin(tracks.ids, list(search.excluded))
         person &= ~excluded
         candidate = np.isin(tracks.ids, list(search.appeared_near)) & person
@@ -364,13 +375,17 @@ class TargetKeeper:
         existing &= search.grace
         near = existing | (candidate & (dist <= radius))
         # ...unless it looks like the target: a lost target seen again by the camera is
-        # found by its looks wherever it walked meanwhile (up to appearance_radius_max).
+        # found by its looks wherever it walked meanwhile (up to appearance_radius_max),
+        # once it has appeared (been born, or seen again after a gap) since.
         by_looks = search.reacquire and not np.any(near)
         if by_looks:
             reach = min(
                 self.select_radius + self.reacquire_speed * elapsed, self.appearance_radius_max
             )
-            looks_like = person & tracks.alike & (dist <= reach)
+            # Only one seen anew since: who stood in view all along is someone else,
+            # however alike (two people in the same clothes).
+            seen_anew = np.isin(tracks.ids, list(search.appeared_any))
+            looks_like = person & tracks.alike & (dist <= reach) & seen_anew
             looks_like[np.isin(tracks.ids, [search.companion])] = False
             near = looks_like
         if not np.any(near) and elapsed >= _WALKER_AFTER:
@@ -423,8 +438,9 @@ class TargetKeeper:
         beside the companion; but so is a passer-by who comes out from behind the
         pair and walks on. For `_PROBATION` s after such a binding, a bound track
         `_PROBATION_RADIUS` from where the person should be (either centre of
-        `_centre`) for `_PROBATION_AWAY` s is not them: the search goes on, and
-        never takes that track again.
+        `_centre`) and `_PROBATION_APART` from the companion for `_PROBATION_AWAY` s
+        is not them: the search goes on, and does not take that track again for
+        `_EXCLUDED` s.
         """
         trial = self._probation
         if trial is None:
@@ -442,14 +458,18 @@ class TargetKeeper:
         away = math.hypot(x - cx, y - cy)
         if search.formation is not None:
             away = min(away, math.hypot(x - search.formation[0], y - search.formation[1]))
-        if away <= _PROBATION_RADIUS:
+        # Away from their place in the pair *and* from the companion: a pair that changes
+        # formation (one steps beside the other) keeps them near each other.
+        companion = tracks.xy[np.flatnonzero(tracks.ids == search.companion)[0]].tolist()
+        apart = math.hypot(x - companion[0], y - companion[1])
+        if away <= _PROBATION_RADIUS or apart <= _PROBATION_APART:
             trial.away_since = None
             return
         if trial.away_since is None:
             trial.away_since = stamp
         if stamp - trial.away_since < _PROBATION_AWAY:
             return
-        search.excluded.add(trial.track_id)
+        search.excluded[trial.track_id] = stamp
         search.appeared_near.discard(trial.track_id)
         self.target_id = None
         self._bound_from = None
