@@ -36,6 +36,7 @@ from schemas.messages import Detections, Header, TargetSelection
 from services.perception.common import PeopleTracker, Pose2D
 from services.perception.naive import NaiveTracker
 from services.perception.tracker import Tracker
+from services.sim.appearance import AppearanceModel
 from services.sim.sensors import LaserConfig, LaserDetector, RgbdDetector
 from services.sim.state import Person, RobotState, WorldState
 
@@ -59,6 +60,7 @@ def make_frames(
     speed = rng.uniform(0.3, 1.2, people)
     laser = LaserDetector(LaserConfig(range_max=radius + 1.0), seed=seed)
     rgbd = RgbdDetector(seed=seed + 1)
+    looks = AppearanceModel(seed=seed + 2)  # camera detections carry descriptors, as live
     out = []
     theta = 0.0
     for k in range(frames):
@@ -70,9 +72,12 @@ def make_frames(
             depth=room,
         )
         stamp = k * DT
+        if k == 0:
+            looks.reset(state)
+        camera = rgbd.detect(state, appearance=looks)
         scans = [
             Detections(header=Header(stamp=stamp), sensor="laser", detections=laser.detect(state)),
-            Detections(header=Header(stamp=stamp), sensor="rgbd", detections=rgbd.detect(state)),
+            Detections(header=Header(stamp=stamp), sensor="rgbd", detections=camera),
         ]
         # The odom frame is the world here: odometry is not under test.
         out.append((stamp, Pose2D(centre, centre, theta), scans))
