@@ -787,15 +787,7 @@ class Tracker(PeopleTracker):
                 self.target.revived(old_id)
                 self._count("revived")
                 continue
-            self.bank.x[i] = self.bank.x[j]
-            self.bank.P[i] = self.bank.P[j]
-            t[i, PREV_GAP] = stamp - t[i, LAST_HIT]  # seen again after a gap: it appeared
-            t[i, LAST_HIT] = t[j, LAST_HIT]
-            t[i, SEEN_X : SEEN_Y + 1] = t[j, SEEN_X : SEEN_Y + 1]
-            t[i, MISSES] = 0.0
-            t[i, RATE] = max(t[i, RATE], t[j, RATE])
-            t[i, HIT : LOOKS_RGBD + 1] = t[j, HIT : LOOKS_RGBD + 1]
-            self.looks.take(i, j)
+            self._take_over(i, j, stamp - t[i, LAST_HIT])
             absorbed.append(j)
             self.target.merged(int(t[j, ID]), int(t[i, ID]))
             self._count("relinked")
@@ -878,6 +870,16 @@ class Tracker(PeopleTracker):
         if not pool.any():
             return
         j = int(np.flatnonzero(pool)[np.argmin(dist[pool])])
+        self._take_over(i, j, gap)
+        self._count("target_continued")
+        keep = np.ones(len(t), dtype=bool)
+        keep[j] = False
+        self._keep(keep)
+
+    def _take_over(self, i: int, j: int, gap: float) -> None:
+        """Track `i` (unseen for `gap` s) goes on with track `j`'s filter and this frame's
+        record: the same person, seen again. The caller deletes row `j`."""
+        t = self.table
         self.bank.x[i] = self.bank.x[j]
         self.bank.P[i] = self.bank.P[j]
         t[i, PREV_GAP] = gap  # seen again after a gap: it appeared
@@ -887,10 +889,6 @@ class Tracker(PeopleTracker):
         t[i, RATE] = max(t[i, RATE], t[j, RATE])
         t[i, HIT : LOOKS_RGBD + 1] = t[j, HIT : LOOKS_RGBD + 1]
         self.looks.take(i, j)
-        self._count("target_continued")
-        keep = np.ones(len(t), dtype=bool)
-        keep[j] = False
-        self._keep(keep)
 
     def _bury(self, rows: np.ndarray, stamp: float) -> None:
         """Keep deleted confirmed tracks for a while, to be continued if the person returns."""
