@@ -91,16 +91,19 @@ def artifact_dir(root: Path, policy: str, task: str) -> Path:
     return root / f"{policy}-{task}"
 
 
-def _reusable(path: Path, dataset_hash: str, seed: int) -> dict[str, Any] | None:
+def _reusable(
+    path: Path, dataset_hash: str, seed: int, unit: str = "episodes"
+) -> dict[str, Any] | None:
     from services.policy.artifact import ArtifactError, read_artifact
 
     try:
         manifest, _ = read_artifact(path)
     except ArtifactError:
         return None
+    split = manifest.get("split", {})
     same_data = manifest.get("dataset", {}).get("hash") == dataset_hash
-    same_seed = manifest.get("split", {}).get("seed") == seed
-    return manifest if same_data and same_seed else None
+    same_split = split.get("seed") == seed and split.get("unit", "episodes") == unit
+    return manifest if same_data and same_split else None
 
 
 def run_task(
@@ -133,7 +136,8 @@ def run_task(
     split = None
     for name in policies:
         path = artifact_dir(artifacts, name, task)
-        manifest = _reusable(path, dataset.hash, seed) if reuse else None
+        unit = settings.split
+        manifest = _reusable(path, dataset.hash, seed, unit) if reuse else None
         if manifest is None:
             trained = train_policy(
                 name, task, dataset, path, settings=settings, log=log, command=command
@@ -159,20 +163,18 @@ def run_task(
     hardcoded = create("hardcoded")
     out["policies"]["hardcoded"] = {
         "metrics": {
-            part: evaluate(hardcoded, dataset.select(getattr(split, part)))
+            part: evaluate(hardcoded, split.episodes(dataset, part))
             for part in ("train", "val", "test")
         }
     }
     out["large_omega_share"] = large_omega_shares(
-        dataset.select(split.test), {n: artifact_dir(artifacts, n, task) for n in policies}
+        split.episodes(dataset, "test"), {n: artifact_dir(artifacts, n, task) for n in policies}
     )
     out["split"] = {
+        "unit": split.unit,
         "seed": split.seed,
         "episodes": {p: len(getattr(split, p)) for p in ("train", "val", "test")},
-        "steps": {
-            p: sum(len(e) for e in dataset.select(getattr(split, p)))
-            for p in ("train", "val", "test")
-        },
+        "steps": {p: split.steps(dataset, p) for p in ("train", "val", "test")},
     }
     return out
 
@@ -187,11 +189,11 @@ def large_omega_shares(episodes: Sequence[Any], paths: dict[str, Path]) -> dict[
 
     from services.policy.registry import load_artifact
 
-    demonstrated = np.concatenate([e.actions for e in episodes]).astype(np.float64)
+    demonstrated = np.concatenate([e.labelled for e in episodes]).astype(np.float64)
     shares = {"demonstrated": float((np.abs(demonstrated[:, 1]) > LARGE_OMEGA).mean())}
     for name, path in paths.items():
         policy = load_artifact(path)
-        out = np.concatenate([policy.predict(e.tracks) for e in episodes])
+        out = np.concatenate([policy.predict(e.tracks)[e.samples] for e in episodes])
         shares[name] = float((np.abs(out[:, 1]) > LARGE_OMEGA).mean())
     return shares
 
@@ -417,6 +419,12 @@ def add_table1_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--epochs", type=int, default=None, help="epoch cap per policy (30)")
     parser.add_argument("--max-minutes", type=float, default=None, help="time cap per policy")
+    parser.add_argument(
+        "--split",
+        choices=("episodes", "windows"),
+        default="episodes",
+        help="hold out whole episodes (ours) or samples at random (the paper's reading)",
+    )
     parser.add_argument("--quiet", action="store_true")
     parser.add_argument(
         "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
@@ -435,9 +443,11 @@ def table1_main(ns: argparse.Namespace) -> int:
     if unknown:
         print(f"telesocial table1: not learned policies: {unknown}", file=sys.stderr)
         return 2
-    overrides = {
+    overrides: dict[str, Any] = {
         k: v for k, v in (("epochs", ns.epochs), ("max_minutes", ns.max_minutes)) if v is not None
     }
+    if ns.split != "episodes":
+        overrides["split"] = ns.split
 
     def log(line: str) -> None:
         if not ns.quiet:

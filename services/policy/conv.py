@@ -89,12 +89,13 @@ class ConvPolicy(LearnedPolicy):
     ) -> dict[str, Any]:
         if not settings.warm_start:
             self.net = build_seeded(self._build, settings.seed)
-        inputs = [self.painter.paint_all(e.tracks) for e in train]
-        targets = [e.actions for e in train]
+        # Memoryless: a split by windows keeps just the part's frames.
+        inputs = [self.painter.paint_all(e.tracks)[e.samples] for e in train]
+        targets = [e.labelled for e in train]
         if not settings.warm_start:
             init_output_bias(self.net.out, np.concatenate(targets).mean(0).tolist())
-        val_x = [self.painter.paint_all(e.tracks) for e in val]
-        val_y = np.concatenate([e.actions for e in val]) if val else np.zeros((0, 2))
+        val_x = [self.painter.paint_all(e.tracks)[e.samples] for e in val]
+        val_y = np.concatenate([e.labelled for e in val]) if val else np.zeros((0, 2))
 
         def validate() -> float:
             if not val_x:

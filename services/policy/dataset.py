@@ -33,7 +33,7 @@ from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -45,6 +45,11 @@ from telesocial.config import ConfigError
 TRACKS = "perception/tracks"
 PILOT = "pilot/cmd_vel"
 EVENTS = "trial/event"
+
+#: What a split holds out: whole episodes (ours), or samples at random (the paper's "20 %
+#: of the data": each sample a 20-step window, whose neighbours land in training).
+SplitUnit = Literal["episodes", "windows"]
+SPLIT_UNITS: tuple[str, ...] = ("episodes", "windows")
 
 #: Default pairing window (s): half a 10 Hz tick would be 0.05 s; live jitter of a
 #: few tens of ms must not drop samples, and a full tick (0.1 s) is still "this tick".
@@ -62,9 +67,28 @@ class Episode:
     stamps: np.ndarray  # (T,) float64, log time (s)
     tracks: tuple[Tracks, ...]
     actions: np.ndarray  # (T, 2) float32: the pilot's (v, ω)
+    #: (T,) bool: the steps that are samples of the part this episode was selected for
+    #: (a split by windows, `split_windows`); None: every step. The other steps are
+    #: still inputs (a recurrent policy runs through them), never labels.
+    mask: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.tracks)
+
+    @property
+    def samples(self) -> np.ndarray:
+        """(T,) bool: the steps whose labels belong to this part."""
+        return np.ones(len(self), dtype=bool) if self.mask is None else self.mask
+
+    @property
+    def labelled(self) -> np.ndarray:
+        """(n, 2): the actions of `samples` only."""
+        return self.actions if self.mask is None else self.actions[self.mask]
+
+    def with_mask(self, mask: np.ndarray | None) -> Episode:
+        return Episode(
+            self.key, self.source, self.episode, self.stamps, self.tracks, self.actions, mask
+        )
 
 
 @dataclass(frozen=True)
@@ -326,9 +350,25 @@ class Split:
     train: tuple[str, ...]
     val: tuple[str, ...]
     test: tuple[str, ...]
+    #: "episodes": whole episodes per part. "windows": every episode in every part,
+    #: each step (a window's last step: a sample) drawn for one part (`split_windows`).
+    unit: SplitUnit = "episodes"
+
+    def episodes(self, dataset: Dataset, part: str) -> list[Episode]:
+        """The episodes of `part` ("train", "val" or "test"), masked to its samples."""
+        if part not in ("train", "val", "test"):
+            raise ValueError(f"no split part {part!r}")
+        chosen = dataset.select(getattr(self, part))
+        if self.unit == "episodes":
+            return chosen
+        return [e.with_mask(window_part(e.key, len(e), self)[part]) for e in chosen]
+
+    def steps(self, dataset: Dataset, part: str) -> int:
+        return int(sum(e.samples.sum() for e in self.episodes(dataset, part)))
 
     def as_dict(self) -> dict[str, Any]:
         return {
+            "unit": self.unit,
             "seed": self.seed,
             "test_fraction": self.test_fraction,
             "val_fraction": self.val_fraction,
@@ -346,6 +386,7 @@ class Split:
             train=tuple(data["train"]),
             val=tuple(data["val"]),
             test=tuple(data["test"]),
+            unit=data.get("unit", "episodes"),
         )
 
 
@@ -385,3 +426,61 @@ def split_episodes(
         val=tuple(sorted(val)),
         test=tuple(sorted(test)),
     )
+
+
+def split_windows(
+    keys: Sequence[str],
+    *,
+    test_fraction: float = 0.2,
+    val_fraction: float = 0.1,
+    seed: int = 0,
+) -> Split:
+    """The paper's reading of "20 % of the data": every sample drawn at random.
+
+    Every episode is in every part; `window_part` draws, for each step of an episode,
+    the part its sample (the window ending there) belongs to. The inputs are shared:
+    a test sample's window overlaps its neighbours', which are training samples 70 %
+    of the time. That overlap is the leak `telesocial table1 --split` measures.
+    """
+    if not 0.0 < test_fraction < 1.0:
+        raise ConfigError("test_fraction", f"must be in (0, 1), got {test_fraction!r}")
+    if not 0.0 < val_fraction < 1.0:
+        raise ConfigError("val_fraction", f"must be in (0, 1) for windows, got {val_fraction!r}")
+    if len(set(keys)) != len(keys):
+        raise ValueError("episode keys are not unique")
+    if not keys:
+        raise ValueError("no episodes to split")
+    every = tuple(sorted(keys))
+    return Split(seed, test_fraction, val_fraction, every, every, every, unit="windows")
+
+
+def window_part(key: str, length: int, split: Split) -> dict[str, np.ndarray]:
+    """Per-part (T,) masks of one episode's samples under a windows split: a function
+    of the seed and the episode's key only (not of the other episodes, nor their order)."""
+    import zlib
+
+    rng = np.random.default_rng([split.seed, zlib.crc32(key.encode())])
+    u = rng.random(length)
+    test = u < split.test_fraction
+    val = ~test & (u < split.test_fraction + split.val_fraction * (1 - split.test_fraction))
+    return {"train": ~test & ~val, "val": val, "test": test}
+
+
+def make_split(
+    unit: SplitUnit,
+    keys: Sequence[str],
+    *,
+    test_fraction: float = 0.2,
+    val_fraction: float = 0.1,
+    seed: int = 0,
+) -> Split:
+    """`split_episodes` or `split_windows`, by `unit`."""
+    if unit == "episodes":
+        return split_episodes(
+            keys, test_fraction=test_fraction, val_fraction=val_fraction, seed=seed
+        )
+    if unit == "windows":
+        return split_windows(
+            keys, test_fraction=test_fraction, val_fraction=val_fraction, seed=seed
+        )
+    raise ConfigError("split", f"must be one of {', '.join(SPLIT_UNITS)}, got {unit!r}")

@@ -32,6 +32,10 @@ float32 against float64 thresholds, so predictions agree with it (tested).
 | `learning_rate` | 0.1 | scikit-learn's default |
 | `max_depth` | 3 | scikit-learn's default |
 | `subsample` | 1.0 | plain (not stochastic) boosting, as scikit-learn's default |
+| `early_stopping` | true | keep the tree count best on validation; false keeps every tree |
+
+The paper's "off-the-shelf" GBR is scikit-learn's defaults with no early stopping:
+`{"n_estimators": 100, "early_stopping": false}` (evaluation/configs/gbr-defaults.json).
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ class GBRConfig:
     learning_rate: float = 0.1
     max_depth: int = 3
     subsample: float = 1.0
+    early_stopping: bool = True
 
     def __post_init__(self) -> None:
         if not 1 <= self.k <= 64:
@@ -249,10 +254,11 @@ class GBRPolicy(LearnedPolicy):
         from sklearn.ensemble import GradientBoostingRegressor
 
         c = self.config
-        x = np.concatenate([self.encode(e.tracks) for e in train])
-        y = np.concatenate([e.actions for e in train]).astype(np.float64)
-        vx = np.concatenate([self.encode(e.tracks) for e in val]) if val else x[:0]
-        vy = np.concatenate([e.actions for e in val]).astype(np.float64) if val else y[:0]
+        # A row's inputs are its last T steps, whichever part they are samples of.
+        x = np.concatenate([self.encode(e.tracks)[e.samples] for e in train])
+        y = np.concatenate([e.labelled for e in train]).astype(np.float64)
+        vx = np.concatenate([self.encode(e.tracks)[e.samples] for e in val]) if val else x[:0]
+        vy = np.concatenate([e.labelled for e in val]).astype(np.float64) if val else y[:0]
         models, keep, info = [], [], {}
         started = time.perf_counter()
         cap = settings.max_minutes * 60 if settings.max_minutes else None
@@ -294,7 +300,7 @@ class GBRPolicy(LearnedPolicy):
                 )
             if len(vx):
                 curve = [float(np.mean((p - vy[:, o]) ** 2)) for p in model.staged_predict(vx)]
-                best = int(np.argmin(curve)) + 1
+                best = int(np.argmin(curve)) + 1 if c.early_stopping else fitted
             else:
                 curve, best = [], fitted
             models.append(model)

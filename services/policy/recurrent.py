@@ -158,9 +158,11 @@ class RecurrentPolicy(LearnedPolicy):
         inputs = [self.encode(e.tracks) for e in train]
         targets = [e.actions for e in train]
         if not settings.warm_start:
-            init_output_bias(self.head.out, np.concatenate(targets).mean(0).tolist())
+            labelled = np.concatenate([e.labelled for e in train])
+            init_output_bias(self.head.out, labelled.mean(0).tolist())
         val_x = [self.encode(e.tracks) for e in val]
-        val_y = np.concatenate([e.actions for e in val]) if val else np.zeros((0, 2))
+        val_m = [e.samples for e in val]
+        val_y = np.concatenate([e.labelled for e in val]) if val else np.zeros((0, 2))
         predict = (
             self.predict_windowed_encoded if settings.mode == "windowed" else self.predict_encoded
         )
@@ -168,7 +170,8 @@ class RecurrentPolicy(LearnedPolicy):
         def validate() -> float:
             if not val_x:
                 return float("nan")
-            return mse(np.concatenate([predict(x) for x in val_x]), val_y)
+            outs = [predict(x)[m] for x, m in zip(val_x, val_m, strict=True)]
+            return mse(np.concatenate(outs), val_y)
 
         def forward(x: torch.Tensor) -> torch.Tensor:
             return self.net(x)[0]
@@ -184,6 +187,7 @@ class RecurrentPolicy(LearnedPolicy):
             settings,
             log,
             self.name,
+            samples=None if all(e.mask is None for e in train) else [e.samples for e in train],
         )
         self.net.eval()
         self.reset()

@@ -30,7 +30,7 @@ import numpy as np
 from schemas.errors import SchemaError
 from schemas.mcap_io import OnError, rejections_line
 from services.policy.base import LearnedPolicy, Log, Policy
-from services.policy.dataset import Dataset, Episode, Split, load_dataset, split_episodes
+from services.policy.dataset import SPLIT_UNITS, Dataset, Episode, Split, load_dataset, make_split
 from services.policy.train_config import TrainConfig
 from telesocial.config import ConfigError, from_dict, load_file, to_dict
 
@@ -52,11 +52,13 @@ def _versions() -> dict[str, str]:
 
 
 def evaluate(policy: Policy, episodes: Sequence[Episode]) -> dict[str, Any]:
-    """MSE of the policy's offline outputs against the pilot's, over whole episodes."""
+    """MSE of the policy's offline outputs against the pilot's, over whole episodes
+    (each served from its start), on each episode's samples (`Episode.samples`)."""
     if not episodes:
         return {"mse": None, "mse_v": None, "mse_omega": None, "steps": 0, "episodes": 0}
-    pred = np.concatenate([policy.predict(e.tracks) for e in episodes])
-    true = np.concatenate([e.actions for e in episodes]).astype(np.float64)
+    # A masked episode (a split by windows) runs whole and is scored on its samples.
+    pred = np.concatenate([policy.predict(e.tracks)[e.samples] for e in episodes])
+    true = np.concatenate([e.labelled for e in episodes]).astype(np.float64)
     err = (pred - true) ** 2
     return {
         "mse": float(err.mean()),
@@ -133,7 +135,8 @@ def train_policy(
     t0 = time.perf_counter()
     dataset = data if isinstance(data, Dataset) else load_dataset(list(data), errors=errors)
     check_task(dataset, task)
-    split = split_episodes(
+    split = make_split(
+        settings.split,
         dataset.keys,
         test_fraction=settings.test_fraction,
         val_fraction=settings.val_fraction,
@@ -144,11 +147,12 @@ def train_policy(
             f"{len(dataset.episodes)} episodes leave none for validation (early stopping): "
             "need at least 3, or a larger val_fraction"
         )
-    train, val, test = (dataset.select(keys) for keys in (split.train, split.val, split.test))
+    train, val, test = (split.episodes(dataset, part) for part in ("train", "val", "test"))
+    counts = "/".join(str(sum(int(e.samples.sum()) for e in part)) for part in (train, val, test))
     log(
         f"train {name}/{task}: {dataset.steps} steps in {len(dataset.episodes)} episodes; "
-        f"split {len(train)}/{len(val)}/{len(test)} episodes "
-        f"({sum(map(len, train))}/{sum(map(len, val))}/{sum(map(len, test))} steps) "
+        f"split by {split.unit}: {len(train)}/{len(val)}/{len(test)} episodes "
+        f"({counts} samples) "
         f"train/val/test, seed {settings.seed}; loaded in {time.perf_counter() - t0:.1f} s; "
         f"{rejections_line(dataset.rejected)}"
     )
@@ -225,6 +229,12 @@ def add_train_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mode", choices=("tbptt", "windowed"), default=None, help="recurrent training (tbptt)"
     )
+    parser.add_argument(
+        "--split",
+        choices=SPLIT_UNITS,
+        default=None,
+        help="hold out whole episodes (episodes, the default) or samples at random (windows)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument(
         "--strict", action="store_true", help="fail on an undecodable record instead of skipping"
@@ -241,6 +251,7 @@ def settings_from_args(ns: argparse.Namespace) -> TrainConfig:
         "max_minutes": ns.max_minutes,
         "threads": ns.threads,
         "mode": ns.mode,
+        "split": getattr(ns, "split", None),
     }
     merged = {**to_dict(base), **{k: v for k, v in flags.items() if v is not None}}
     return from_dict(TrainConfig, merged)

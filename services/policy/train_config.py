@@ -21,6 +21,8 @@ name these settings; only the loops that use them (training.py) need torch.
                              slower than 1 here
     test_fraction   0.2      the paper's 20 % of the data, as whole episodes
     val_fraction    0.1      of the rest, for early stopping only
+    split           episodes whole episodes held out (ours); "windows": samples drawn at
+                             random, the paper's "20 % of the data" (dataset.split_windows)
     mode            tbptt    sequences with burn-in; "windowed" is the paper's one
                              window per sample (bench/train_throughput.py)
     warm_start      false    go on from the policy's current weights and input
@@ -40,6 +42,7 @@ from telesocial.config import ConfigError
 Log = Callable[[str], None]
 
 Mode = Literal["tbptt", "windowed"]
+Split = Literal["episodes", "windows"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     mode: Mode = "tbptt"
     warm_start: bool = False
+    split: Split = "episodes"
 
     def __post_init__(self) -> None:
         positive = ("epochs", "batch_size", "seq_len", "window_batch", "frame_batch", "threads")
@@ -80,3 +84,5 @@ class TrainConfig:
             raise ConfigError("val_fraction", f"must be in [0, 1), got {self.val_fraction!r}")
         if self.mode not in ("tbptt", "windowed"):
             raise ConfigError("mode", f"must be 'tbptt' or 'windowed', got {self.mode!r}")
+        if self.split not in ("episodes", "windows"):
+            raise ConfigError("split", f"must be 'episodes' or 'windows', got {self.split!r}")

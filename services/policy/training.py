@@ -214,14 +214,20 @@ def fit_sequences(
     settings: TrainConfig,
     log: Log,
     label: str,
+    samples: Sequence[np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Train a sequence model (B, T, ...) → (B, T, 2) on per-episode arrays.
 
     `inputs[i]` is (T_i, ...) of episode i, `targets[i]` its (T_i, 2); `to_tensor`
-    turns a gathered numpy batch (B, T, ...) into the net's input.
+    turns a gathered numpy batch (B, T, ...) into the net's input. `samples[i]`, a
+    (T_i,) bool, restricts the loss to those steps (a split by windows: the others
+    are another part's samples, run through as inputs only).
     """
     data, offsets = concat_with_pad(inputs)
     labels, _ = concat_with_pad([np.asarray(t, np.float32) for t in targets])
+    allowed = None
+    if samples is not None:
+        allowed, _ = concat_with_pad([np.asarray(m, bool) for m in samples])
     lengths = [len(a) for a in inputs]
     if settings.mode == "windowed":
         fixed = windowed_sequences(lengths, offsets, history_steps)
@@ -234,6 +240,10 @@ def fit_sequences(
             index, mask = fixed
         else:
             index, mask = tbptt_sequences(lengths, offsets, history_steps, settings.seq_len, rng)
+        if allowed is not None:
+            mask = mask & allowed[index]
+            keep = mask.any(1)
+            index, mask = index[keep], mask[keep]
         order = rng.permutation(len(index))
         out = []
         for b in range(0, len(order), batch):
