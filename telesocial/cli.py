@@ -196,6 +196,20 @@ DEFERRED: tuple[Deferred, ...] = (
         "table1_main",
     ),
     Deferred(
+        "floor",
+        "the error floor of a demonstration set: hand noise, the noiseless expert, on tracks",
+        "evaluation.error_floor",
+        "add_floor_args",
+        "floor_main",
+    ),
+    Deferred(
+        "table1-diagnosis",
+        "Table I's factors (split, baseline, recipe, data) from trained artifacts and floors",
+        "evaluation.table1_diagnosis",
+        "add_diagnosis_args",
+        "diagnosis_main",
+    ),
+    Deferred(
         "plot-outputs",
         "the DBSoC paper's Fig. 5: predicted vs demonstrated",
         "evaluation.plot_outputs",

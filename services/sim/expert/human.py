@@ -31,6 +31,10 @@ class JoystickHand:
         self._last = (0.0, 0.0)
         self._rng = np.random.default_rng(0)
         self._normals: list[float] = []
+        #: The command of the last `apply` had the hand not wobbled this step (same delay,
+        #: same ramp state): what the step's noise added is the difference (the error
+        #: floor, evaluation/error_floor.py).
+        self.clean = (0.0, 0.0)
 
     def reset(self, rng: np.random.Generator) -> None:
         """A new episode: a fresh delay drawn for it, the stick centred."""
@@ -46,6 +50,7 @@ class JoystickHand:
         self._frac = steps - whole
         self._noise = (0.0, 0.0)
         self._last = (0.0, 0.0)
+        self.clean = (0.0, 0.0)
 
     def apply(self, v: float, omega: float) -> tuple[float, float]:
         """The command the base gets this step, given what the pilot wants now."""
@@ -54,6 +59,7 @@ class JoystickHand:
         f = self._frac
         v_late = v_new + f * (v_old - v_new)
         w_late = w_new + f * (w_old - w_new)
+        self.clean = self._limit(v_late, w_late)
         v_late, w_late = self._add_noise(v_late, w_late)
         return self._ramp(v_late, w_late)
 
@@ -77,6 +83,11 @@ class JoystickHand:
         return self._normals.pop()
 
     def _ramp(self, v: float, omega: float) -> tuple[float, float]:
+        self._last = self._limit(v, omega)
+        return self._last
+
+    def _limit(self, v: float, omega: float) -> tuple[float, float]:
+        """(v, ω) clipped to the base's speeds and ramped from the last command."""
         cfg = self.cfg
         v = min(max(v, cfg.v_min), cfg.v_max)
         omega = min(max(omega, -cfg.omega_max), cfg.omega_max)
@@ -84,7 +95,7 @@ class JoystickHand:
         # The base's own rule (telesocial/robot.py): gentle speeding up, harder braking,
         # and through zero a stop first, so that every label is a command the base can
         # follow exactly.
-        v = ramp(last_v, v, cfg.accel, cfg.decel, cfg.dt)
-        omega = slew(last_w, omega, cfg.angular_accel, cfg.dt)
-        self._last = (v, omega)
-        return v, omega
+        return (
+            ramp(last_v, v, cfg.accel, cfg.decel, cfg.dt),
+            slew(last_w, omega, cfg.angular_accel, cfg.dt),
+        )

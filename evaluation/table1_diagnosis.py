@@ -1,0 +1,184 @@
+"""`telesocial table1-diagnosis`: the factors behind Table I, one table each, from artifacts.
+
+Reads trained artifacts laid out as `<artifacts>/<setting>/s<seed>/<policy>-<task>/`
+(one setting a factor's level: `episodes`, `windows`, `gbr-defaults`, ...) and the
+error floors of `telesocial floor` (`<floors>/floor-<task>.json`), and writes, per
+setting and task, every policy's test MSE over seeds (mean ± sd), the GBR/DBSoC
+ratio seed by seed, the floor on the same test episodes beside them, and each
+run's training time. Nothing is trained here: the numbers are the manifests'.
+
+```sh
+telesocial table1-diagnosis --artifacts data/diag --floors results/table1/diagnosis \\
+    --out results/table1/diagnosis/tables.json
+```
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+POLICIES: tuple[str, ...] = ("gbr", "lstm", "conv", "dbsoc")
+
+
+def _spread(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    return {
+        "n": len(values),
+        "mean": statistics.fmean(values),
+        "sd": statistics.stdev(values) if len(values) > 1 else 0.0,
+        "min": min(values),
+        "max": max(values),
+    }
+
+
+def read_runs(root: Path) -> dict[str, dict[str, dict[str, dict[int, dict[str, Any]]]]]:
+    """setting → task → policy → seed → the manifest's metrics, split and training."""
+    from services.policy.artifact import ArtifactError, read_artifact
+
+    out: dict[str, Any] = {}
+    for manifest_path in sorted(root.glob("*/s*/*/manifest.json")):
+        run_dir = manifest_path.parent
+        setting, seed_dir = run_dir.parent.parent.name, run_dir.parent.name
+        try:
+            manifest, _ = read_artifact(run_dir)
+        except ArtifactError as exc:
+            print(f"table1-diagnosis: skipping {run_dir}: {exc}", file=sys.stderr)
+            continue
+        seed = int(seed_dir[1:])
+        training = manifest.get("training", {})
+        entry = {
+            "test": manifest["metrics"]["test"]["mse"],
+            "train": manifest["metrics"]["train"]["mse"],
+            "val": manifest["metrics"]["val"]["mse"],
+            "seconds": training.get("seconds"),
+            "best_epoch": training.get("best_epoch"),
+            "stopped": training.get("stopped", ""),
+            "split": manifest["split"],
+            "file": manifest["dataset"]["files"][0]["name"],
+            "revision": manifest.get("source_revision", ""),
+        }
+        task = manifest["task"]
+        out.setdefault(setting, {}).setdefault(task, {}).setdefault(manifest["policy"], {})[
+            seed
+        ] = entry
+    return out
+
+
+def floor_of(floors: dict[str, Any], task: str, run: dict[str, Any]) -> dict[str, float] | None:
+    """The floor on the run's own test samples: its test episodes (a split by episodes);
+    all episodes for a split by windows, whose test samples are spread over all of them."""
+    from evaluation.error_floor import floor_over
+
+    result = floors.get(task)
+    if result is None:
+        return None
+    split = run["split"]
+    keys = None if split.get("unit", "episodes") == "windows" else list(split["test"])
+    return floor_over(result, keys)
+
+
+def tabulate(runs: dict[str, Any], floors: dict[str, Any]) -> dict[str, Any]:
+    """Per setting and task: spreads over seeds, the GBR/DBSoC ratio per seed, floors."""
+    tables: dict[str, Any] = {}
+    for setting, tasks in runs.items():
+        for task, policies in tasks.items():
+            cell: dict[str, Any] = {"policies": {}, "ratio": {}, "floor": {}}
+            for policy, seeds in policies.items():
+                cell["policies"][policy] = {
+                    "test": _spread([r["test"] for r in seeds.values()]),
+                    "train": _spread([r["train"] for r in seeds.values()]),
+                    "seconds": _spread([r["seconds"] or 0.0 for r in seeds.values()]),
+                    "seeds": {s: r["test"] for s, r in sorted(seeds.items())},
+                    "stopped": sorted({r["stopped"] for r in seeds.values()}),
+                }
+            gbr, dbsoc = policies.get("gbr", {}), policies.get("dbsoc", {})
+            common = sorted(set(gbr) & set(dbsoc))
+            ratios = {s: gbr[s]["test"] / dbsoc[s]["test"] for s in common}
+            cell["ratio"] = {"seeds": ratios, "spread": _spread(list(ratios.values()))}
+            any_runs = next(iter(policies.values()))
+            per_seed = {s: floor_of(floors, task, r) for s, r in sorted(any_runs.items())}
+            if all(v is not None for v in per_seed.values()) and per_seed:
+                names = next(iter(per_seed.values())).keys()  # type: ignore[union-attr]
+                cell["floor"] = {
+                    n: _spread([v[n] for v in per_seed.values()])  # type: ignore[index]
+                    for n in names
+                }
+            tables.setdefault(setting, {})[task] = cell
+    return tables
+
+
+def _fmt(stats: dict[str, float] | None, digits: int = 4) -> str:
+    if stats is None:
+        return "—"
+    if stats["n"] == 1:
+        return f"{stats['mean']:.{digits}f}"
+    return f"{stats['mean']:.{digits}f} ± {stats['sd']:.{digits}f}"
+
+
+def markdown(tables: dict[str, Any]) -> str:
+    """One table per setting: test MSE of each policy, the ratio, the floors."""
+    lines: list[str] = []
+    for setting, tasks in tables.items():
+        lines += [f"### {setting}", ""]
+        lines.append(
+            "| task | GBR | LSTM | CONV | DBSoC | GBR/DBSoC by seed | floor: noise / oracle / "
+            "tracks | DBSoC / floor(tracks) | DBSoC min per run |"
+        )
+        lines.append("|---|---|---|---|---|---|---|---|---|")
+        for task, cell in tasks.items():
+            p = cell["policies"]
+            ratio = cell["ratio"]
+            by_seed = ", ".join(f"{v:.2f}" for v in ratio["seeds"].values()) or "—"
+            floor = cell["floor"]
+            floors = (
+                " / ".join(_fmt(floor.get(n)) for n in ("noise", "oracle", "tracks"))
+                if floor
+                else "—"
+            )
+            over = "—"
+            if floor and "dbsoc" in p and floor.get("tracks"):
+                over = f"{p['dbsoc']['test']['mean'] / floor['tracks']['mean']:.1f}x"
+            minutes = "—"
+            if "dbsoc" in p and p["dbsoc"]["seconds"]:
+                s = p["dbsoc"]["seconds"]
+                minutes = f"{s['min'] / 60:.1f}–{s['max'] / 60:.1f}"
+            lines.append(
+                f"| {task} | "
+                + " | ".join(_fmt(p[n]["test"]) if n in p else "—" for n in POLICIES)
+                + f" | {by_seed} ({_fmt(ratio['spread'], 2)}) | {floors} | {over} | {minutes} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def diagnosis_main(ns: argparse.Namespace) -> int:
+    from telesocial.provenance import made
+
+    runs = read_runs(ns.artifacts)
+    if not runs:
+        print(f"table1-diagnosis: no artifacts under {ns.artifacts}/*/s*/", file=sys.stderr)
+        return 2
+    floors: dict[str, Any] = {}
+    for path in sorted(ns.floors.glob("floor-*.json")):
+        data = json.loads(path.read_text())
+        floors[data["task"]] = data
+    tables = tabulate(runs, floors)
+    record = made(getattr(ns, "command_line", "") or "telesocial table1-diagnosis")
+    ns.out.parent.mkdir(parents=True, exist_ok=True)
+    ns.out.write_text(json.dumps({**record, "tables": tables, "runs": runs}, indent=1) + "\n")
+    text = markdown(tables)
+    ns.out.with_suffix(".md").write_text(text)
+    print(text)
+    return 0
+
+
+def add_diagnosis_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--artifacts", type=Path, required=True, help="<setting>/s<seed>/ dirs")
+    parser.add_argument("--floors", type=Path, required=True, help="folder of floor-<task>.json")
+    parser.add_argument("--out", type=Path, required=True, help="JSON to write (and .md beside)")
