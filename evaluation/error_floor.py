@@ -12,6 +12,9 @@ are scored against the recorded command, the label Table I is scored on:
   same seeds but no hand noise at all: it knows the expert's goal pose, plan,
   hysteresis and reaction delay. What is left is what the noise did to the
   trajectory, which no policy that does not see the noise can follow.
+- **seen**: the same noiseless expert, shown only the people the tracks show, at
+  their true positions and velocities: what the people out of the tracks' view
+  (behind the robot, hidden, missed) cost it, without the tracks' own errors.
 - **tracks**: the same noiseless expert, fed the recorded tracks instead of the
   truth (people where the tracker put them, with the tracker's velocities; the
   unseen absent; false tracks as bystanders). The room, the furniture and who
@@ -45,7 +48,7 @@ import numpy as np
 
 from schemas.messages import Tracks
 
-REFERENCES: tuple[str, ...] = ("noise", "oracle", "tracks")
+REFERENCES: tuple[str, ...] = ("noise", "oracle", "seen", "tracks")
 #: A track within this distance (m) of a truth person is that person (for group roles).
 MATCH_GATE = 1.0
 
@@ -67,10 +70,12 @@ class EpisodeErrors:
         return {"steps": self.steps, "sse": {k: list(v) for k, v in self.sse.items()}}
 
 
-def state_from_tracks(truth_state: Any, tracks: Tracks) -> Any:
+def state_from_tracks(truth_state: Any, tracks: Tracks, *, true_values: bool = False) -> Any:
     """The world as the tracks show it: the true robot, room and groups; people where
     the tracks are, each matched to the truth person within MATCH_GATE for its role,
-    group and facing (Hungarian on distance), unmatched tracks as bystanders."""
+    group and facing (Hungarian on distance), unmatched tracks as bystanders.
+    `true_values`: the matched people at their true positions and velocities, and no
+    false tracks (who is seen, not where)."""
     from scipy.optimize import linear_sum_assignment
 
     from services.sim.state import Group, Person, WorldState
@@ -98,8 +103,8 @@ def state_from_tracks(truth_state: Any, tracks: Tracks) -> Any:
     for i, (x, y, vx, vy) in enumerate(seen):
         if i in match:
             p = people_truth[match[i]]
-            people.append(replace(p, x=x, y=y, vx=vx, vy=vy))
-        else:
+            people.append(p if true_values else replace(p, x=x, y=y, vx=vx, vy=vy))
+        elif not true_values:
             heading = math.atan2(vy, vx) if math.hypot(vx, vy) > 0.1 else 0.0
             tid = 100_000 + tracks.tracks[i].id
             people.append(Person(id=tid, x=x, y=y, vx=vx, vy=vy, theta=heading, role="bystander"))
@@ -154,6 +159,7 @@ def measure(path: Path, *, steps: int | None = None, progress: bool = True) -> d
     quiet = replace(pilot_for_base(config), noise_v=0.0, noise_omega=0.0)
     shadows = {
         "oracle": ExpertPilot(task, quiet, seed=0),
+        "seen": ExpertPilot(task, quiet, seed=0),
         "tracks": ExpertPilot(task, quiet, seed=0),
     }
     episodes: dict[int, EpisodeErrors] = {}
@@ -177,9 +183,13 @@ def measure(path: Path, *, steps: int | None = None, progress: bool = True) -> d
         if step < len(recorded) and not np.allclose(label, recorded[step], atol=1e-9):
             mismatched += 1
         tracked = shadows["tracks"].act(state_from_tracks(truth_state, sensed.tracks))
+        only_seen = shadows["seen"].act(
+            state_from_tracks(truth_state, sensed.tracks, true_values=True)
+        )
         refs = {
             "noise": runner.sim.pilot.hand.clean,
             "oracle": (oracle.v, oracle.omega),
+            "seen": (only_seen.v, only_seen.omega),
             "tracks": (tracked.v, tracked.omega),
         }
         episodes.setdefault(runner.sim.episode, EpisodeErrors()).add(label, refs)

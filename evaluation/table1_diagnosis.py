@@ -128,7 +128,7 @@ def markdown(tables: dict[str, Any]) -> str:
         lines += [f"### {setting}", ""]
         lines.append(
             "| task | GBR | LSTM | CONV | DBSoC | GBR/DBSoC by seed | floor: noise / oracle / "
-            "tracks | DBSoC / floor(tracks) | DBSoC min per run |"
+            "seen / tracks | DBSoC / oracle | DBSoC min per run |"
         )
         lines.append("|---|---|---|---|---|---|---|---|---|")
         for task, cell in tasks.items():
@@ -137,13 +137,13 @@ def markdown(tables: dict[str, Any]) -> str:
             by_seed = ", ".join(f"{v:.2f}" for v in ratio["seeds"].values()) or "—"
             floor = cell["floor"]
             floors = (
-                " / ".join(_fmt(floor.get(n)) for n in ("noise", "oracle", "tracks"))
+                " / ".join(_fmt(floor.get(n)) for n in ("noise", "oracle", "seen", "tracks"))
                 if floor
                 else "—"
             )
             over = "—"
-            if floor and "dbsoc" in p and floor.get("tracks"):
-                over = f"{p['dbsoc']['test']['mean'] / floor['tracks']['mean']:.1f}x"
+            if floor and "dbsoc" in p and floor.get("oracle"):
+                over = f"{p['dbsoc']['test']['mean'] / floor['oracle']['mean']:.0f}x"
             minutes = "—"
             if "dbsoc" in p and p["dbsoc"]["seconds"]:
                 s = p["dbsoc"]["seconds"]

@@ -39,6 +39,7 @@ def test_the_floor_re_runs_the_collection_and_orders_its_references(group_mcap: 
     assert 0 < mse["noise"] < 0.01
     assert mse["oracle"] >= mse["noise"] * 0.5
     assert mse["tracks"] >= mse["oracle"] * 0.5 and mse["tracks"] < 0.5
+    assert mse["seen"] >= mse["oracle"] * 0.5 and mse["seen"] < 0.5
     one = floor_over(result, ["group.mcap#1"])
     assert all(math.isfinite(v) for v in one.values())
     assert all(math.isnan(v) for v in floor_over(result, ["other.mcap#1"]).values())
@@ -48,6 +49,7 @@ def test_ground_truth_tracks_cost_the_expert_next_to_nothing(tmp_path: Path) -> 
     path = collect_short_episodes(tmp_path / "follow.mcap", "follow", 200, 5, 10.0)
     mse = floor_over(measure(path, progress=False))
     assert mse["tracks"] == pytest.approx(mse["oracle"], abs=2e-3)
+    assert mse["seen"] == pytest.approx(mse["oracle"], abs=2e-3)
 
 
 def test_a_file_without_collection_metadata_is_refused(tmp_path: Path) -> None:
@@ -89,3 +91,5 @@ def test_tracks_become_people_with_the_matched_persons_roles() -> None:
     assert (by_id[100_002].x, by_id[100_002].y) == pytest.approx((1.0, 4.0))
     assert seen.groups[0].members == [4]
     assert seen.target_id == 4 and seen.clutter == truth.clutter
+    exact = state_from_tracks(truth, tracks, true_values=True)
+    assert exact.people == [member]  # who is seen, where they really are; no false track
