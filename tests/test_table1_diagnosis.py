@@ -1,0 +1,79 @@
+"""Table I's factor tables: read from real artifacts and a real floor, nothing retrained."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from evaluation.error_floor import floor_over, measure
+from evaluation.table1_diagnosis import diagnosis_main, read_runs, tabulate
+from services.policy.train import train_policy
+from services.policy.train_config import TrainConfig
+from tests.helpers import collect_short_episodes
+
+
+@pytest.fixture(scope="module")
+def layout(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    root = tmp_path_factory.mktemp("diag")
+    data = collect_short_episodes(root / "follow.mcap", "follow", 500, 8, 10.0)
+    floors = root / "floors"
+    floors.mkdir()
+    (floors / "floor-follow.json").write_text(json.dumps(measure(data, progress=False)))
+    for unit in ("episodes", "windows"):
+        for seed in (0, 1):
+            settings = TrainConfig(seed=seed, split=unit, epochs=1)
+            for name, config in (("gbr", {"n_estimators": 5}), ("dbsoc", {"lstm": [8, 8]})):
+                out = root / "artifacts" / unit / f"s{seed}" / f"{name}-follow"
+                train_policy(
+                    name,
+                    "follow",
+                    [data],
+                    out,
+                    settings=settings,
+                    config=config,
+                    log=lambda _l: None,
+                )
+    return root / "artifacts", floors, data
+
+
+def test_each_setting_gets_its_spreads_ratios_and_floor(layout: tuple[Path, Path, Path]) -> None:
+    artifacts, floors, _ = layout
+    runs = read_runs(artifacts)
+    assert set(runs) == {"episodes", "windows"}
+    assert set(runs["episodes"]["follow"]["gbr"]) == {0, 1}
+    floor = json.loads((floors / "floor-follow.json").read_text())
+    tables = tabulate(runs, {"follow": floor})
+    for unit in ("episodes", "windows"):
+        cell = tables[unit]["follow"]
+        gbr, dbsoc = (runs[unit]["follow"][p] for p in ("gbr", "dbsoc"))
+        assert cell["ratio"]["seeds"] == {s: gbr[s]["test"] / dbsoc[s]["test"] for s in (0, 1)}
+        assert cell["policies"]["gbr"]["test"]["n"] == 2
+    # By episodes, the floor is over each seed's own test episodes; by windows, over all.
+    test0 = runs["episodes"]["follow"]["gbr"][0]["split"]["test"]
+    test1 = runs["episodes"]["follow"]["gbr"][1]["split"]["test"]
+    expected = [floor_over(floor, list(t))["oracle"] for t in (test0, test1)]
+    assert tables["episodes"]["follow"]["floor"]["oracle"]["mean"] == pytest.approx(
+        sum(expected) / 2
+    )
+    assert tables["windows"]["follow"]["floor"]["oracle"]["mean"] == pytest.approx(
+        floor_over(floor)["oracle"]
+    )
+
+
+def test_the_command_writes_json_and_markdown(
+    layout: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    artifacts, floors, _ = layout
+    out = tmp_path / "tables.json"
+    ns = argparse.Namespace(artifacts=artifacts, floors=floors, out=out, command_line="t")
+    assert diagnosis_main(ns) == 0
+    report = json.loads(out.read_text())
+    assert {"command", "revision", "date", "tables", "runs"} <= set(report)
+    text = out.with_suffix(".md").read_text()
+    assert "### episodes" in text and "### windows" in text and "| follow |" in text
+    empty = argparse.Namespace(artifacts=tmp_path / "none", floors=floors, out=out)
+    assert diagnosis_main(empty) == 2
+    assert "no artifacts" in capsys.readouterr().err
