@@ -7,9 +7,14 @@ setting and task, every policy's test MSE over seeds (mean ± sd), the GBR/DBSoC
 ratio seed by seed, the floor on the same test episodes beside them, and each
 run's training time. Nothing is trained here: the numbers are the manifests'.
 
+`--test-data TASK=FILE` also scores every artifact of that task on a held-out
+collection of another run seed, which no artifact trained, stopped or was chosen
+on: the one test set that is the same for every setting (a data-size curve needs
+it, and it shows what a split by windows promises against what new episodes give).
+
 ```sh
 telesocial table1-diagnosis --artifacts data/diag --floors results/table1/diagnosis \\
-    --out results/table1/diagnosis/tables.json
+    --test-data group=data/heldout/group-test.mcap --out results/table1/diagnosis/tables.json
 ```
 """
 
@@ -37,9 +42,14 @@ def _spread(values: list[float]) -> dict[str, float] | None:
     }
 
 
-def read_runs(root: Path) -> dict[str, dict[str, dict[str, dict[int, dict[str, Any]]]]]:
-    """setting → task → policy → seed → the manifest's metrics, split and training."""
+def read_runs(
+    root: Path, heldout: dict[str, Any] | None = None
+) -> dict[str, dict[str, dict[str, dict[int, dict[str, Any]]]]]:
+    """setting → task → policy → seed → the manifest's metrics, split and training;
+    with `heldout` (task → a loaded Dataset), each artifact's MSE on it too."""
     from services.policy.artifact import ArtifactError, read_artifact
+    from services.policy.registry import load_artifact
+    from services.policy.train import evaluate
 
     out: dict[str, Any] = {}
     for manifest_path in sorted(root.glob("*/s*/*/manifest.json")):
@@ -64,6 +74,11 @@ def read_runs(root: Path) -> dict[str, dict[str, dict[str, dict[int, dict[str, A
             "revision": manifest.get("source_revision", ""),
         }
         task = manifest["task"]
+        if heldout and task in heldout:
+            dataset = heldout[task]
+            if dataset.hash == manifest["dataset"]["hash"]:
+                raise ValueError(f"{run_dir} was trained on the held-out data")
+            entry["heldout"] = evaluate(load_artifact(run_dir), dataset.episodes)["mse"]
         out.setdefault(setting, {}).setdefault(task, {}).setdefault(manifest["policy"], {})[
             seed
         ] = entry
@@ -92,6 +107,7 @@ def tabulate(runs: dict[str, Any], floors: dict[str, Any]) -> dict[str, Any]:
             for policy, seeds in policies.items():
                 cell["policies"][policy] = {
                     "test": _spread([r["test"] for r in seeds.values()]),
+                    "heldout": _spread([r["heldout"] for r in seeds.values() if "heldout" in r]),
                     "train": _spread([r["train"] for r in seeds.values()]),
                     "seconds": _spread([r["seconds"] or 0.0 for r in seeds.values()]),
                     "seeds": {s: r["test"] for s, r in sorted(seeds.items())},
@@ -101,6 +117,12 @@ def tabulate(runs: dict[str, Any], floors: dict[str, Any]) -> dict[str, Any]:
             common = sorted(set(gbr) & set(dbsoc))
             ratios = {s: gbr[s]["test"] / dbsoc[s]["test"] for s in common}
             cell["ratio"] = {"seeds": ratios, "spread": _spread(list(ratios.values()))}
+            held = {
+                s: gbr[s]["heldout"] / dbsoc[s]["heldout"]
+                for s in common
+                if "heldout" in gbr[s] and "heldout" in dbsoc[s]
+            }
+            cell["heldout_ratio"] = {"seeds": held, "spread": _spread(list(held.values()))}
             any_runs = next(iter(policies.values()))
             per_seed = {s: floor_of(floors, task, r) for s, r in sorted(any_runs.items())}
             if all(v is not None for v in per_seed.values()) and per_seed:
@@ -153,14 +175,34 @@ def markdown(tables: dict[str, Any]) -> str:
                 + " | ".join(_fmt(p[n]["test"]) if n in p else "—" for n in POLICIES)
                 + f" | {by_seed} ({_fmt(ratio['spread'], 2)}) | {floors} | {over} | {minutes} |"
             )
+            held = cell.get("heldout_ratio", {})
+            if any(p[n]["heldout"] for n in p):
+                by_seed = ", ".join(f"{v:.2f}" for v in held["seeds"].values()) or "—"
+                lines.append(
+                    f"| {task}, held-out seed | "
+                    + " | ".join(_fmt(p[n]["heldout"]) if n in p else "—" for n in POLICIES)
+                    + f" | {by_seed} ({_fmt(held['spread'], 2)}) | | | |"
+                )
         lines.append("")
     return "\n".join(lines)
 
 
 def diagnosis_main(ns: argparse.Namespace) -> int:
+    from services.policy.dataset import load_dataset
     from telesocial.provenance import made
 
-    runs = read_runs(ns.artifacts)
+    heldout = {}
+    for item in ns.test_data:
+        task, sep, path = item.partition("=")
+        if not sep or not path:
+            print(f"table1-diagnosis: --test-data wants TASK=FILE, got {item!r}", file=sys.stderr)
+            return 2
+        heldout[task] = load_dataset([Path(path)])
+    try:
+        runs = read_runs(ns.artifacts, heldout)
+    except ValueError as exc:
+        print(f"table1-diagnosis: {exc}", file=sys.stderr)
+        return 2
     if not runs:
         print(f"table1-diagnosis: no artifacts under {ns.artifacts}/*/s*/", file=sys.stderr)
         return 2
@@ -182,3 +224,10 @@ def add_diagnosis_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--artifacts", type=Path, required=True, help="<setting>/s<seed>/ dirs")
     parser.add_argument("--floors", type=Path, required=True, help="folder of floor-<task>.json")
     parser.add_argument("--out", type=Path, required=True, help="JSON to write (and .md beside)")
+    parser.add_argument(
+        "--test-data",
+        action="append",
+        default=[],
+        metavar="TASK=FILE",
+        help="a held-out collection (another run seed) every artifact of TASK is scored on",
+    )

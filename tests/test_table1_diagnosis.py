@@ -68,12 +68,30 @@ def test_the_command_writes_json_and_markdown(
 ) -> None:
     artifacts, floors, _ = layout
     out = tmp_path / "tables.json"
-    ns = argparse.Namespace(artifacts=artifacts, floors=floors, out=out, command_line="t")
+    heldout = collect_short_episodes(tmp_path / "heldout.mcap", "follow", 200, 99, 10.0)
+    ns = argparse.Namespace(
+        artifacts=artifacts,
+        floors=floors,
+        out=out,
+        command_line="t",
+        test_data=[f"follow={heldout}"],
+    )
     assert diagnosis_main(ns) == 0
     report = json.loads(out.read_text())
     assert {"command", "revision", "date", "tables", "runs"} <= set(report)
     text = out.with_suffix(".md").read_text()
     assert "### episodes" in text and "### windows" in text and "| follow |" in text
-    empty = argparse.Namespace(artifacts=tmp_path / "none", floors=floors, out=out)
+    # Every artifact scored on the held-out seed, with its ratio per seed.
+    cell = report["tables"]["windows"]["follow"]
+    assert cell["policies"]["dbsoc"]["heldout"]["n"] == 2
+    assert len(cell["heldout_ratio"]["seeds"]) == 2
+    assert "| follow, held-out seed |" in text
+    _, _, data = layout
+    trained_on = argparse.Namespace(
+        artifacts=artifacts, floors=floors, out=out, test_data=[f"follow={data}"]
+    )
+    assert diagnosis_main(trained_on) == 2
+    assert "trained on the held-out data" in capsys.readouterr().err
+    empty = argparse.Namespace(artifacts=tmp_path / "none", floors=floors, out=out, test_data=[])
     assert diagnosis_main(empty) == 2
     assert "no artifacts" in capsys.readouterr().err
