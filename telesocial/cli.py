@@ -210,6 +210,13 @@ DEFERRED: tuple[Deferred, ...] = (
         "diagnosis_main",
     ),
     Deferred(
+        "tune",
+        "search a policy's training recipe with optuna, scored on validation episodes only",
+        "evaluation.tune",
+        "add_tune_args",
+        "tune_main",
+    ),
+    Deferred(
         "plot-outputs",
         "the DBSoC paper's Fig. 5: predicted vs demonstrated",
         "evaluation.plot_outputs",

@@ -11,6 +11,7 @@ gives every step at least `history` = 20 steps of past (training.py).
 | `filters`, `conv_layers` | 10, 3 | the paper's |
 | `lstm` | (200, 100) | the paper's |
 | `history` | 20 | the paper's 20 steps (2 s at 10 Hz): the burn-in of every training sequence |
+| `dropout` | 0.0 | on each LSTM's outputs while training (a recipe knob, `telesocial tune`) |
 """
 
 from __future__ import annotations
@@ -40,6 +41,11 @@ def check_widths(name: str, widths: tuple[int, ...]) -> None:
         raise ConfigError(name, f"must be a non-empty list of positive integers, got {widths!r}")
 
 
+def check_dropout(value: float) -> None:
+    if not 0.0 <= value < 1.0:
+        raise ConfigError("dropout", f"must be in [0, 1), got {value!r}")
+
+
 def check_conv_stack(image: PaintConfig, filters: int, conv_layers: int) -> None:
     """The conv stack DBSoC and CONV share: filters per layer, and layers that each halve
     the image (max-pool 2) and still leave at least one pixel."""
@@ -59,12 +65,14 @@ class DBSoCConfig:
     conv_layers: int = 3
     lstm: tuple[int, ...] = (200, 100)
     history: int = 20
+    dropout: float = 0.0
 
     def __post_init__(self) -> None:
         check_conv_stack(self.image, self.filters, self.conv_layers)
         check_widths("lstm", self.lstm)
         if not 1 <= self.history <= 1000:
             raise ConfigError("history", f"must be in [1, 1000], got {self.history!r}")
+        check_dropout(self.dropout)
 
 
 def images_to_tensor(batch: np.ndarray) -> torch.Tensor:
@@ -90,7 +98,7 @@ class DBSoCPolicy(RecurrentPolicy):
 
     def build(self) -> nn.Module:
         c = self.config
-        return DBSoCNet(c.image.size, c.filters, c.conv_layers, c.lstm)
+        return DBSoCNet(c.image.size, c.filters, c.conv_layers, c.lstm, c.dropout)
 
     def encode(self, messages: Sequence[Tracks]) -> np.ndarray:
         return self.painter.paint_all(messages)  # (T, S, S) uint8

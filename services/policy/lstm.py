@@ -25,7 +25,7 @@ from torch import nn
 
 from schemas.messages import Tracks
 from services.policy.artifact import ArtifactError
-from services.policy.dbsoc import check_widths
+from services.policy.dbsoc import check_dropout, check_widths
 from services.policy.features import N_PERSON, episode_features
 from services.policy.nets import LSTMNet
 from services.policy.recurrent import RecurrentPolicy, export_module, restore_module
@@ -41,6 +41,7 @@ class LSTMConfig:
     k: int = 4
     lstm: tuple[int, ...] = (200, 100)
     history: int = 20
+    dropout: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.k <= 64:
@@ -48,6 +49,7 @@ class LSTMConfig:
         check_widths("lstm", self.lstm)
         if not 1 <= self.history <= 1000:
             raise ConfigError("history", f"must be in [1, 1000], got {self.history!r}")
+        check_dropout(self.dropout)
 
 
 def standardiser(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +93,7 @@ class LSTMPolicy(RecurrentPolicy):
         return self.config.k * N_PERSON
 
     def build(self) -> nn.Module:
-        return LSTMNet(self.width, self.config.lstm)
+        return LSTMNet(self.width, self.config.lstm, self.config.dropout)
 
     def fit_inputs(self, train: Sequence[Any]) -> None:
         self.mean, self.std = standardiser(

@@ -127,13 +127,17 @@ def max_pool2(x: torch.Tensor) -> torch.Tensor:
 class RecurrentHead(nn.Module):
     """(B, T, F) → (B, T, 2) through stacked LSTMs and a dense layer."""
 
-    def __init__(self, in_features: int, sizes: Sequence[int] = (200, 100)) -> None:
+    def __init__(
+        self, in_features: int, sizes: Sequence[int] = (200, 100), dropout: float = 0.0
+    ) -> None:
         super().__init__()
         dims = [in_features, *sizes]
         self.lstms = nn.ModuleList(
             nn.LSTM(a, b, batch_first=True) for a, b in itertools.pairwise(dims)
         )
         self.out = nn.Linear(dims[-1], 2)
+        #: On each LSTM's outputs while training only: serving (`step`) never drops.
+        self.dropout = dropout
 
     def forward(
         self, x: torch.Tensor, state: LSTMState | None = None
@@ -143,6 +147,8 @@ class RecurrentHead(nn.Module):
             hc = None if state is None else tuple(s.unsqueeze(0) for s in state[i])
             x, (h, c) = lstm(x, hc)  # (B, T, H)
             new.append((h[0], c[0]))
+            if self.dropout and self.training:
+                x = F.dropout(x, self.dropout)
         return self.out(x), new
 
     def zero_state(self, batch: int = 1) -> LSTMState:
@@ -167,11 +173,16 @@ class DBSoCNet(nn.Module):
     """Ternary image sequences (B, T, 1, S, S) → (v, ω) sequences (B, T, 2)."""
 
     def __init__(
-        self, size: int, filters: int = 10, layers: int = 3, lstm: Sequence[int] = (200, 100)
+        self,
+        size: int,
+        filters: int = 10,
+        layers: int = 3,
+        lstm: Sequence[int] = (200, 100),
+        dropout: float = 0.0,
     ) -> None:
         super().__init__()
         self.encoder = ConvStack(size, filters, layers)
-        self.head = RecurrentHead(self.encoder.out_features, lstm)
+        self.head = RecurrentHead(self.encoder.out_features, lstm, dropout)
 
     def forward(
         self, frames: torch.Tensor, state: LSTMState | None = None
@@ -184,9 +195,11 @@ class DBSoCNet(nn.Module):
 class LSTMNet(nn.Module):
     """Feature sequences (B, T, F) → (B, T, 2): the LSTM baseline, no convolution."""
 
-    def __init__(self, in_features: int, lstm: Sequence[int] = (200, 100)) -> None:
+    def __init__(
+        self, in_features: int, lstm: Sequence[int] = (200, 100), dropout: float = 0.0
+    ) -> None:
         super().__init__()
-        self.head = RecurrentHead(in_features, lstm)
+        self.head = RecurrentHead(in_features, lstm, dropout)
 
     def forward(
         self, x: torch.Tensor, state: LSTMState | None = None

@@ -25,6 +25,12 @@ name these settings; only the loops that use them (training.py) need torch.
                              random, the paper's "20 % of the data" (dataset.split_windows)
     mode            tbptt    sequences with burn-in; "windowed" is the paper's one
                              window per sample (bench/train_throughput.py)
+    weight_decay    0        decoupled weight decay (AdamW); 0 is plain Adam
+    lr_schedule     constant "cosine": annealed to 0 over `epochs`; "plateau": halved after
+                             2 epochs without a better validation MSE
+    standardise_outputs false  the loss on v and ω each divided by its training std (ω
+                             varies ~10x more than v, so plain MSE is mostly ω); the
+                             reported MSE is always in m/s and rad/s
     warm_start      false    go on from the policy's current weights and input
                              normalisation instead of fresh ones (the correction loop's
                              rounds); GBR, whose trees are not refined, fits anew
@@ -43,6 +49,7 @@ Log = Callable[[str], None]
 
 Mode = Literal["tbptt", "windowed"]
 Split = Literal["episodes", "windows"]
+Schedule = Literal["constant", "cosine", "plateau"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +70,9 @@ class TrainConfig:
     mode: Mode = "tbptt"
     warm_start: bool = False
     split: Split = "episodes"
+    weight_decay: float = 0.0
+    lr_schedule: Schedule = "constant"
+    standardise_outputs: bool = False
 
     def __post_init__(self) -> None:
         positive = ("epochs", "batch_size", "seq_len", "window_batch", "frame_batch", "threads")
@@ -84,5 +94,11 @@ class TrainConfig:
             raise ConfigError("val_fraction", f"must be in [0, 1), got {self.val_fraction!r}")
         if self.mode not in ("tbptt", "windowed"):
             raise ConfigError("mode", f"must be 'tbptt' or 'windowed', got {self.mode!r}")
+        if not self.weight_decay >= 0:
+            raise ConfigError("weight_decay", f"must be >= 0, got {self.weight_decay!r}")
+        if self.lr_schedule not in ("constant", "cosine", "plateau"):
+            raise ConfigError(
+                "lr_schedule", f"must be constant, cosine or plateau, got {self.lr_schedule!r}"
+            )
         if self.split not in ("episodes", "windows"):
             raise ConfigError("split", f"must be 'episodes' or 'windows', got {self.split!r}")

@@ -132,10 +132,18 @@ def _run_epochs(
     settings: TrainConfig,
     log: Log,
     label: str,
+    output_scale: torch.Tensor | None = None,
 ) -> dict[str, Any]:
-    """The loop: Adam on masked MSE, validation per epoch, early stopping, time cap."""
+    """The loop: Adam on masked MSE, validation per epoch, early stopping, time cap.
+    `output_scale` (2,): the loss on (v, ω) each divided by it (standardised outputs)."""
     rng = np.random.default_rng(settings.seed)
-    optimiser = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    if settings.weight_decay:
+        optimiser: torch.optim.Optimizer = torch.optim.AdamW(
+            net.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+        )
+    else:
+        optimiser = torch.optim.Adam(net.parameters(), lr=settings.lr)
+    schedule = _schedule(optimiser, settings)
     stopper = _Stopper(settings.patience)
     history: list[dict[str, float]] = []
     started = time.perf_counter()
@@ -150,7 +158,10 @@ def _run_epochs(
         for x, y, mask in batches(rng):
             out = forward(x)
             err = ((out - y) ** 2).mean(-1)[mask]  # (n,) masked steps
-            loss = err.mean()
+            if output_scale is None:
+                loss = err.mean()
+            else:
+                loss = (((out - y) / output_scale) ** 2).mean(-1)[mask].mean()
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), settings.grad_clip)
@@ -172,6 +183,10 @@ def _run_epochs(
             }
         )
         stop = stopper.update(epoch, val, net)
+        if isinstance(schedule, torch.optim.lr_scheduler.ReduceLROnPlateau):
+            schedule.step(val)
+        elif schedule is not None:
+            schedule.step()
         log(
             f"train {label}: epoch {epoch}/{settings.epochs} loss {total / max(count, 1):.5f} "
             f"val {val:.5f} (best {stopper.best:.5f} @ {stopper.best_epoch}) "
@@ -201,6 +216,23 @@ def _run_epochs(
         "samples_per_second": round(samples / max(train_seconds, 1e-9), 1),
         "history": history,
     }
+
+
+def _schedule(optimiser: torch.optim.Optimizer, settings: TrainConfig) -> Any:
+    """The learning-rate schedule of `settings`, stepped once an epoch (None: constant)."""
+    if settings.lr_schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=settings.epochs)
+    if settings.lr_schedule == "plateau":
+        return torch.optim.lr_scheduler.ReduceLROnPlateau(optimiser, factor=0.5, patience=2)
+    return None
+
+
+def loss_scale(settings: TrainConfig, labelled: np.ndarray) -> torch.Tensor | None:
+    """The training labels' std per output, when the settings standardise outputs."""
+    if not settings.standardise_outputs:
+        return None
+    std = np.asarray(labelled, np.float64).std(0)
+    return torch.as_tensor(np.where(std < 1e-6, 1.0, std), dtype=torch.float32)
 
 
 def fit_sequences(
@@ -260,7 +292,9 @@ def fit_sequences(
     def run(x: torch.Tensor) -> torch.Tensor:
         return forward(x.materialise() if isinstance(x, _Lazy) else x)
 
-    return _run_epochs(net, batches, run, validate, settings, log, label)  # type: ignore[arg-type]
+    used = labels[:-1] if allowed is None else labels[:-1][allowed[:-1]]
+    scale = loss_scale(settings, used)
+    return _run_epochs(net, batches, run, validate, settings, log, label, scale)  # type: ignore[arg-type]
 
 
 class _Lazy:
@@ -307,4 +341,5 @@ def fit_frames(
     def run(x: _Lazy) -> torch.Tensor:
         return net(x.materialise())
 
-    return _run_epochs(net, batches, run, validate, settings, log, label)  # type: ignore[arg-type]
+    scale = loss_scale(settings, labels)
+    return _run_epochs(net, batches, run, validate, settings, log, label, scale)  # type: ignore[arg-type]
