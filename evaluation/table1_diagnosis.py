@@ -214,8 +214,11 @@ def diagnosis_main(ns: argparse.Namespace) -> int:
     record = made(getattr(ns, "command_line", "") or "telesocial table1-diagnosis")
     ns.out.parent.mkdir(parents=True, exist_ok=True)
     ns.out.write_text(json.dumps({**record, "tables": tables, "runs": runs}, indent=1) + "\n")
+    from telesocial.provenance import markdown_block
+
     text = markdown(tables)
-    ns.out.with_suffix(".md").write_text(text)
+    header = f"# Table I's factors, from the artifacts\n\n{markdown_block(record)}\n"
+    ns.out.with_suffix(".md").write_text(header + text)
     print(text)
     return 0
 
