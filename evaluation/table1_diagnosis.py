@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -31,15 +30,9 @@ POLICIES: tuple[str, ...] = ("gbr", "lstm", "conv", "dbsoc")
 
 
 def _spread(values: list[float]) -> dict[str, float] | None:
-    if not values:
-        return None
-    return {
-        "n": len(values),
-        "mean": statistics.fmean(values),
-        "sd": statistics.stdev(values) if len(values) > 1 else 0.0,
-        "min": min(values),
-        "max": max(values),
-    }
+    from evaluation.table1 import spread
+
+    return spread(values) if values else None
 
 
 def read_runs(
