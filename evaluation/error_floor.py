@@ -235,12 +235,13 @@ def floor_over(result: dict[str, Any], keys: list[str] | None = None) -> dict[st
 def floor_main(ns: argparse.Namespace) -> int:
     from telesocial.provenance import made
 
+    # The revision that runs is the one at the start (a tree may move during the run).
+    record = made(getattr(ns, "command_line", "") or f"telesocial floor --data {ns.data}")
     try:
         result = measure(ns.data, steps=ns.steps, progress=not ns.quiet)
     except (OSError, ValueError) as exc:
         print(f"telesocial floor: {exc}", file=sys.stderr)
         return 2
-    record = made(getattr(ns, "command_line", "") or f"telesocial floor --data {ns.data}")
     overall = floor_over(result)
     report = {**record, **result, "mse": overall}
     ns.out.parent.mkdir(parents=True, exist_ok=True)

@@ -209,6 +209,7 @@ def tune_main(ns: argparse.Namespace) -> int:
         if not ns.quiet:
             print(line, file=sys.stderr, flush=True)
 
+    record = made(getattr(ns, "command_line", "") or "telesocial tune")  # the revision that runs
     try:
         result = run_study(
             ns.policy,
@@ -224,7 +225,6 @@ def tune_main(ns: argparse.Namespace) -> int:
     except (ConfigError, ValueError, OSError) as exc:
         print(f"telesocial tune: {exc}", file=sys.stderr)
         return 2
-    record = made(getattr(ns, "command_line", "") or "telesocial tune")
     ns.out.mkdir(parents=True, exist_ok=True)
     (ns.out / "trials.json").write_text(json.dumps({**record, **result}, indent=1) + "\n")
     best = result["best"]
