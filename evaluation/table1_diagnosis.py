@@ -84,8 +84,8 @@ def floor_of(floors: dict[str, Any], task: str, run: dict[str, Any]) -> dict[str
     from evaluation.error_floor import floor_over
 
     result = floors.get(task)
-    if result is None:
-        return None
+    if result is None or result["file"] != run["file"]:
+        return None  # no floor measured for the data this run was trained on
     split = run["split"]
     keys = None if split.get("unit", "episodes") == "windows" else list(split["test"])
     return floor_over(result, keys)
@@ -118,7 +118,7 @@ def tabulate(runs: dict[str, Any], floors: dict[str, Any]) -> dict[str, Any]:
             cell["heldout_ratio"] = {"seeds": held, "spread": _spread(list(held.values()))}
             any_runs = next(iter(policies.values()))
             per_seed = {s: floor_of(floors, task, r) for s, r in sorted(any_runs.items())}
-            if all(v is not None for v in per_seed.values()) and per_seed:
+            if per_seed and all(v is not None for v in per_seed.values()):
                 names = next(iter(per_seed.values())).keys()  # type: ignore[union-attr]
                 cell["floor"] = {
                     n: _spread([v[n] for v in per_seed.values()])  # type: ignore[index]
