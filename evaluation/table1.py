@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from schemas.errors import SchemaError
+from services.policy.train_config import SPLIT_UNITS
 
 if TYPE_CHECKING:  # mcap loads with the data, not with the CLI
     from schemas.mcap_io import OnError
@@ -421,7 +422,7 @@ def add_table1_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-minutes", type=float, default=None, help="time cap per policy")
     parser.add_argument(
         "--split",
-        choices=("episodes", "windows"),
+        choices=SPLIT_UNITS,
         default="episodes",
         help="hold out whole episodes (ours) or samples at random (the paper's reading)",
     )

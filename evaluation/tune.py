@@ -91,7 +91,7 @@ def run_study(
     """The search: every trial's parameters and validation MSE, and the best recipe."""
     import optuna
 
-    from services.policy.dataset import load_dataset
+    from services.policy.dataset import load_dataset, make_split
     from services.policy.registry import create
     from services.policy.train import check_task
     from services.policy.train_config import TrainConfig
@@ -104,8 +104,6 @@ def run_study(
     dataset = load_dataset(data)
     check_task(dataset, task)
     base = TrainConfig(seed=seed, max_minutes=minutes_per_trial)
-    from services.policy.dataset import make_split
-
     split = make_split(base.split, dataset.keys, seed=seed)
     # Only training and validation episodes: the test part is not even selected.
     train_eps = split.episodes(dataset, "train")

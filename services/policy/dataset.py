@@ -40,6 +40,7 @@ import numpy as np
 from schemas.mcap_io import OnError, read_by_topic
 from schemas.messages import Tracks, TrialEvent, Twist
 from services.policy.artifact import file_sha256
+from services.policy.train_config import SPLIT_UNITS
 from telesocial.config import ConfigError
 
 TRACKS = "perception/tracks"
@@ -49,7 +50,6 @@ EVENTS = "trial/event"
 #: What a split holds out: whole episodes (ours), or samples at random (the paper's "20 %
 #: of the data": each sample a 20-step window, whose neighbours land in training).
 SplitUnit = Literal["episodes", "windows"]
-SPLIT_UNITS: tuple[str, ...] = ("episodes", "windows")
 
 #: Default pairing window (s): half a 10 Hz tick would be 0.05 s; live jitter of a
 #: few tens of ms must not drop samples, and a full tick (0.1 s) is still "this tick".

@@ -30,8 +30,8 @@ import numpy as np
 from schemas.errors import SchemaError
 from schemas.mcap_io import OnError, rejections_line
 from services.policy.base import LearnedPolicy, Log, Policy
-from services.policy.dataset import SPLIT_UNITS, Dataset, Episode, Split, load_dataset, make_split
-from services.policy.train_config import TrainConfig
+from services.policy.dataset import Dataset, Episode, Split, load_dataset, make_split
+from services.policy.train_config import SPLIT_UNITS, TrainConfig
 from telesocial.config import ConfigError, from_dict, load_file, to_dict
 
 TASKS = ("group", "follow", "approach")

@@ -49,6 +49,8 @@ Log = Callable[[str], None]
 
 Mode = Literal["tbptt", "windowed"]
 Split = Literal["episodes", "windows"]
+#: The split units, for flags and checks (dataset.make_split builds them).
+SPLIT_UNITS: tuple[str, ...] = ("episodes", "windows")
 Schedule = Literal["constant", "cosine", "plateau"]
 
 
@@ -100,5 +102,5 @@ class TrainConfig:
             raise ConfigError(
                 "lr_schedule", f"must be constant, cosine or plateau, got {self.lr_schedule!r}"
             )
-        if self.split not in ("episodes", "windows"):
+        if self.split not in SPLIT_UNITS:
             raise ConfigError("split", f"must be 'episodes' or 'windows', got {self.split!r}")
