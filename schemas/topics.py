@@ -96,7 +96,7 @@ TOPICS: dict[str, Topic] = {
             SENSOR,
             "10 Hz",
             "laser people detections",
-            put_by=("sim",),
+            put_by=("sim", "ros2", "replay"),
             read_by=("perception", "safety"),
         ),
         Topic(
@@ -105,7 +105,7 @@ TOPICS: dict[str, Topic] = {
             SENSOR,
             "10 Hz",
             "RGB-D people detections",
-            put_by=("sim",),
+            put_by=("sim", "replay"),
             read_by=("perception",),
         ),
         Topic(
@@ -114,7 +114,7 @@ TOPICS: dict[str, Topic] = {
             SENSOR,
             "10-50 Hz",
             "odometry of the base",
-            put_by=("sim",),
+            put_by=("sim", "ros2", "replay"),
             read_by=("perception",),
         ),
         Topic(
@@ -197,7 +197,7 @@ TOPICS: dict[str, Topic] = {
             "20 Hz + on each fresh command, never silent",
             "what the base executes",
             put_by=("safety",),
-            read_by=("sim",),
+            read_by=("sim", "ros2"),
         ),
         Topic(
             "safety/status",
@@ -232,7 +232,7 @@ TOPICS: dict[str, Topic] = {
             SENSOR,
             "10 Hz",
             "simulation ground truth",
-            put_by=("sim",),
+            put_by=("sim", "replay"),
             read_by=(),
         ),
         Topic(
@@ -242,8 +242,8 @@ TOPICS: dict[str, Topic] = {
             "each sim tick",
             "sim time for every service",
             kind="state",
-            put_by=("sim",),
-            read_by=("sim", "perception", "policy", "safety", "recorder"),
+            put_by=("sim", "replay"),
+            read_by=("sim", "perception", "policy", "safety", "recorder", "ros2"),
         ),
     )
 }
@@ -255,11 +255,19 @@ ANSWERED_BY: dict[str, str] = {
     "recorder/control": "recorder",
     "safety/control": "safety",
     "sim/control": "sim",
-    # `telesocial replay` (telesocial/replay.py) plays recorded sensors back as the robot
-    # side would send them, so it logs in with the robot side's role and answers as it.
-    "replay/control": "sim",
+    # `telesocial replay` (telesocial/replay.py): its own role (telesocial/access.py).
+    "replay/control": "replay",
 }
 QUERYABLES = tuple(ANSWERED_BY)
+#: The topics that steer the robot: its velocity commands, the e-stop and the pilot's
+#: target. `telesocial replay` never plays them unless told to (`--commands`).
+COMMAND_TOPICS = (
+    "pilot/cmd_vel",
+    "pilot/target",
+    "policy/cmd_vel",
+    "safety/estop",
+    "base/cmd_vel",
+)
 ALIVE = "alive"
 #: Every node answers its counters here (runtime-internal, not a published topic).
 NODE_STATS = "node/{service}/stats"
@@ -275,8 +283,16 @@ def default_robot() -> str:
 
 
 def validate_robot(robot: str) -> str:
+    """`robot`, if it is a prefix of its own: one key chunk, and none that rmw_zenoh uses
+    (a ROS 2 domain's keys start with its id, `0/...`, and its graph's with `@ros2_lv`:
+    a robot named `0` would share keys with ROS domain 0, and the router's rules with it)."""
     if not robot or any(c in robot for c in "/*$?#") or robot != robot.strip():
         raise ValueError(f"robot prefix {robot!r} must be one non-empty key chunk, no / * $ ? #")
+    if robot.isdigit() or robot.startswith("@"):
+        raise ValueError(
+            f"robot prefix {robot!r} collides with ROS 2 keys (a domain id, or an `@` chunk): "
+            "pick a name with a letter, such as robot1"
+        )
     return robot
 
 

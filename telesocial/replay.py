@@ -36,7 +36,7 @@ from typing import Any
 
 from schemas.mcap_io import McapReader, RecordedMessage, channel_names
 from schemas.messages import Message
-from schemas.topics import TOPICS
+from schemas.topics import COMMAND_TOPICS, TOPICS
 from telesocial.errors import TelesocialError
 
 #: Lateness samples kept (the newest), for the status's quantiles.
@@ -66,11 +66,14 @@ def select(
     include: Iterable[str] | None = None,
     exclude: Iterable[str] = (),
     robot: str | None = None,
+    commands: bool = False,
 ) -> Selection:
     """The topics of `path` to play: those matching an `include` pattern (fnmatch, on the
     relative name; all when None) and no `exclude` pattern, and in the topic table (a
     channel outside it, such as the recorder's drop counts or a Foxglove scene, has no
-    type to publish as). ReplayError if nothing is left or the robot is ambiguous."""
+    type to publish as). The topics that steer the robot (`COMMAND_TOPICS`) only with
+    `commands`: a recording's teleop must never drive a robot by surprise.
+    ReplayError if nothing is left or the robot is ambiguous."""
     include = list(include) if include is not None else None
     exclude = list(exclude)
     with McapReader(path) as reader:
@@ -96,6 +99,8 @@ def select(
             skipped[name] = "excluded"
         elif name not in TOPICS:
             skipped[name] = "not a table topic"
+        elif name in COMMAND_TOPICS and not commands:
+            skipped[name] = "a command: --commands plays it"
         else:
             chosen.append(name)
     if not chosen:

@@ -15,18 +15,30 @@ build, made on first `telesocial up`:
 To bring your own certificates, put your CA's `ca.pem` and the router's
 `router.pem`/`router.key` (PEM, the key in PKCS#8) in `tls/` before the first
 start: existing files are used as they are, never overwritten.
+
+As ssh does with a private key, users.json, router/usrpwd.txt and the `tls/*.key`
+files are refused when group or others may read or write them, when they are
+symbolic links, or when their directory is writable by others (SecretsError, one
+line naming the file, its mode and the `chmod`). Every file is written through a
+fresh temporary file of an unguessable name (O_EXCL, O_NOFOLLOW), synced, then
+renamed over the old one. `Secrets.export` writes the part of the directory one
+host needs (HOSTS: `telesocial users export --for HOST`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import errno
 import ipaddress
 import json
 import os
 import re
 import secrets as _random
 import socket
+import stat
 import subprocess
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +48,7 @@ from telesocial.access import (
     ROLES,
     SERVICE_ROLES,
     SERVICE_USERS,
-    TOOL_USERS,
+    TOOL_ROLES,
 )
 from telesocial.errors import TelesocialError
 
@@ -50,29 +62,214 @@ NONE = "none"
 #: holds the operator's rights (it checks each person's own role before it acts for
 #: them); and one per service or tool that logs in with another role (telesocial/access.py).
 DEFAULT_USERS: dict[str, str] = {
-    **{role: role for role in (*SERVICE_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)},
+    **{role: role for role in (*SERVICE_ROLES, *TOOL_ROLES, *HUMAN_ROLES, LAUNCHER_ROLE)},
     **SERVICE_USERS,
-    **TOOL_USERS,
 }
+#: Users an older directory made with the robot side's role, before they had roles of
+#: their own: `ensure` moves them to their role (same password), or the bridge and the
+#: replay tool would keep the right to drive the robot.
+MOVED_USERS: dict[str, tuple[str, str]] = {"ros2": ("sim", "ros2"), "replay": ("sim", "replay")}
 
 
 class SecretsError(TelesocialError, ValueError):
     pass
 
 
+@dataclass(frozen=True)
+class HostRole:
+    """What one kind of host runs, and so the part of the secrets it gets
+    (`telesocial users export --for NAME`); every export holds the CA's certificate
+    (public: the host verifies the router with it), never the CA's key."""
+
+    #: What it runs there, DIR being the export's copy (for the printout).
+    runs: str
+    #: The users its services and tools log in as; each must be in users.json.
+    users: tuple[str, ...] = ()
+    #: Users it gets where users.json has them (a directory older than the service).
+    optional: tuple[str, ...] = ()
+    #: Every person's user too: the web console checks their logins itself
+    #: (services/console/auth.py), against their passwords.
+    people: bool = False
+    #: The router's dictionary (every user's password: it authenticates them all),
+    #: certificate and key, and its config if `telesocial users router-config` made one.
+    router: bool = False
+    #: Server certificates of its own (`tls/NAME.pem`, `.key`) where they were made.
+    serves: tuple[str, ...] = ()
+
+
+#: The user `telesocial up --no-router` looks for a running stack with (liveliness
+#: only): every host that runs services with `up` needs it.
+_UP = LAUNCHER_ROLE
+_UP_THERE = "telesocial up --no-router --secrets DIR --connect tls/ROUTER_HOST:7447"
+#: Hosts of a stack split over machines (README, "The robot and the compute on two
+#: machines"). User names are listed by name, not taken from SERVICE_ROLES, so that a
+#: role added there (a tool's) reaches no host by itself.
+HOSTS: dict[str, HostRole] = {
+    # The robot, its router elsewhere: compose.yaml's robot-side services, and the
+    # ROS 2 bridge (services/ros2) where a real base is driven.
+    "robot": HostRole(
+        f"{_UP_THERE} --only sim,perception,policy,safety,recorder",
+        users=("sim", "perception", "policy", "safety", "recorder", _UP),
+        optional=("ros2",),
+    ),
+    # A compute box beside the robot: the two services that need the GPU.
+    "compute": HostRole(
+        f"{_UP_THERE} --only perception,policy", users=("perception", "policy", _UP)
+    ),
+    # The web console: its own user (role operator) and the people who log in to it.
+    "console": HostRole(
+        f"{_UP_THERE} --only console", users=("console", _UP), people=True, serves=("console",)
+    ),
+    # The Foxglove bridge: reads everything as `monitor`, nothing else.
+    "foxglove": HostRole(f"{_UP_THERE} --only foxglove", users=("foxglove", _UP)),
+    # The ROS 2 bridge on a host of its own (beside a ROS 2 base's computer).
+    "ros2": HostRole(
+        "python -m services.ros2 --secrets DIR --connect tls/ROUTER_HOST:7447",
+        users=("ros2", _UP),
+    ),
+    # `telesocial replay`: plays a recording's sensors back (a tool, not `up`).
+    "replay": HostRole(
+        "telesocial replay RECORDING --secrets DIR --connect tls/ROUTER_HOST:7447",
+        users=("replay",),
+    ),
+    # A router of its own (compose.yaml's `zenoh`, a bare zenohd): logs in as nobody, so
+    # no users.json, but its dictionary holds every user.
+    "router": HostRole(
+        "zenohd -c DIR/router/router.json5 (the paths in it are router-config's --paths-as)",
+        router=True,
+        serves=("router",),
+    ),
+}
+
+
 def default_dir() -> Path:
     return Path(os.environ.get(SECRETS_ENV) or DEFAULT_DIR)
 
 
+# -- files: read and written the way ssh treats a private key ---------------
+
+#: Bits a private file may not have (ssh's rule for a key): any right of group or others.
+OPEN_FILE_BITS = 0o077
+#: Bits a secrets directory may not have: whoever may write to it may swap a file in it.
+OPEN_DIR_BITS = 0o022
+
+
+def refuse_open_dir(directory: Path) -> None:
+    """SecretsError if others may write to `directory` (a missing one is fine)."""
+    try:
+        mode = stat.S_IMODE(directory.stat().st_mode)
+    except FileNotFoundError:
+        return
+    if mode & OPEN_DIR_BITS:
+        raise SecretsError(
+            f"{directory} has mode {mode:04o}: others may write to it and replace the secrets "
+            f"in it; `chmod 700 {directory}`"
+        )
+
+
+def _refuse_open_file(path: Path, st: os.stat_result) -> None:
+    """SecretsError unless `st` (of `path`) is a regular file only its owner may use."""
+    if stat.S_ISLNK(st.st_mode):
+        raise SecretsError(
+            f"{path} is a symbolic link: a secret must be a file of its own there, "
+            f"not a link (copy it in, then `chmod 600 {path}`)"
+        )
+    if not stat.S_ISREG(st.st_mode):
+        raise SecretsError(f"{path} is not a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & OPEN_FILE_BITS:
+        raise SecretsError(
+            f"{path} has mode {mode:04o}: group or others may read or change it; `chmod 600 {path}`"
+        )
+
+
+def check_private(path: Path) -> None:
+    """SecretsError unless `path` (a file another process opens by name: the router's
+    key and dictionary) and its directory are private; a missing file is fine."""
+    refuse_open_dir(path.parent)
+    try:
+        st = path.lstat()
+    except FileNotFoundError:
+        return
+    _refuse_open_file(path, st)
+
+
+def _read(path: Path) -> tuple[bytes, os.stat_result]:
+    """The bytes of `path` and the stat of what was read, never through a symbolic link
+    (O_NOFOLLOW: the link's target could be anyone's file). FileNotFoundError and
+    PermissionError as open(2) says; SecretsError for a link or anything not a file."""
+    refuse_open_dir(path.parent)
+    # O_NONBLOCK: a FIFO planted there must not hang the open; fstat refuses it below.
+    flags = os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            _refuse_open_file(path, path.lstat())  # names the link
+        raise
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise SecretsError(f"{path} is not a regular file")
+        return f.read(), st
+
+
+def read_private(path: Path) -> bytes:
+    """The bytes of a private file (a key), refused as ssh would before it is used."""
+    data, st = _read(path)
+    _refuse_open_file(path, st)
+    return data
+
+
+def _private_dir(directory: Path) -> None:
+    """Make `directory` and any missing parent 0700; refuse one others may write to."""
+    missing = [d for d in (directory, *directory.parents) if not d.exists()]
+    for d in reversed(missing):
+        with contextlib.suppress(FileExistsError):
+            d.mkdir(mode=0o700)
+    refuse_open_dir(directory)
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Make a rename in `directory` survive a power cut, where the filesystem can."""
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def write_file(path: Path, data: bytes, mode: int = 0o600) -> None:
+    """Write `path` whole or not at all, `mode` from its first byte, never through a
+    planted link: a temporary file of a name nobody can guess beside it (mkstemp:
+    O_CREAT|O_EXCL|O_NOFOLLOW, 0600), synced, then renamed over `path` (a rename
+    replaces a link there instead of following it). Removed again on any failure."""
+    directory = path.parent
+    _private_dir(directory)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(directory)
+
+
 def _write_private(path: Path, text: str) -> None:
-    """Write a file only its owner can read, never briefly readable by others."""
-    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o600)
-    os.replace(tmp, path)
+    """A file only its owner may read (0600), never briefly readable by others."""
+    write_file(path, text.encode(), 0o600)
+
+
+def _write_public(path: Path, data: bytes) -> None:
+    """A certificate: anyone may read it (0644), only its owner replace it."""
+    write_file(path, data, 0o644)
 
 
 def new_password() -> str:
@@ -85,6 +282,24 @@ class User:
     name: str
     role: str
     password: str
+
+
+def _parse_users(data: bytes) -> dict[str, User]:
+    """users.json's users; ValueError, KeyError, TypeError or AttributeError if malformed."""
+    raw = json.loads(data)
+    return {
+        name: User(name, str(u["role"]), str(u["password"])) for name, u in raw["users"].items()
+    }
+
+
+def _users_json(users: dict[str, User]) -> str:
+    body = {"users": {u.name: {"role": u.role, "password": u.password} for u in users.values()}}
+    return json.dumps(body, indent=2) + "\n"
+
+
+def _dictionary(users: dict[str, User]) -> str:
+    """The router's usrpwd.txt: one `user:password` line per user."""
+    return "".join(f"{u.name}:{u.password}\n" for u in users.values())
 
 
 class Secrets:
@@ -111,15 +326,23 @@ class Secrets:
     # -- users -----------------------------------------------------------
 
     def users(self) -> dict[str, User]:
-        """Every user; SecretsError if the file is missing or malformed."""
+        """Every user; SecretsError if the file is missing, malformed, a symbolic link, or
+        open to group or others (or its directory writable by them)."""
         if self.none:
             raise SecretsError("no secrets directory (--secrets none)")
+        data, st = self._read_users()
         try:
-            raw = json.loads(self.users_file.read_text())
-            return {
-                name: User(name, str(u["role"]), str(u["password"]))
-                for name, u in raw["users"].items()
-            }
+            users = _parse_users(data)
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise SecretsError(f"{self.users_file} is malformed: {exc}") from None
+        # After the parse, on the very file read: nothing in it is used before this, and
+        # a malformed file is reported as such whatever its mode.
+        _refuse_open_file(self.users_file, st)
+        return users
+
+    def _read_users(self) -> tuple[bytes, os.stat_result]:
+        try:
+            return _read(self.users_file)
         except FileNotFoundError:
             raise SecretsError(
                 f"no secrets at {self.users_file} (`telesocial up` makes them on first start, "
@@ -127,14 +350,11 @@ class Secrets:
             ) from None
         except PermissionError:
             raise SecretsError(f"cannot read {self.users_file}: permission denied") from None
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise SecretsError(f"{self.users_file} is malformed: {exc}") from None
 
     def _save(self, users: dict[str, User]) -> None:
-        body = {"users": {u.name: {"role": u.role, "password": u.password} for u in users.values()}}
-        self.dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        _private_dir(self.dir)
         os.chmod(self.dir, 0o700)
-        _write_private(self.users_file, json.dumps(body, indent=2) + "\n")
+        _write_private(self.users_file, _users_json(users))
 
     def ensure(self) -> bool:
         """Make users.json with the DEFAULT_USERS if there is none, or add those of them
@@ -145,9 +365,15 @@ class Secrets:
             raise SecretsError("authentication needs a secrets directory, not --secrets none")
         users = self.users() if self.exists() else {}
         missing = {n: r for n, r in DEFAULT_USERS.items() if n not in users}
-        if not missing:
+        moved = {
+            n: User(n, new, users[n].password)
+            for n, (old, new) in MOVED_USERS.items()
+            if n in users and users[n].role == old
+        }
+        if not missing and not moved:
             return False
         users.update({n: User(n, r, new_password()) for n, r in missing.items()})
+        users.update(moved)
         self._save(users)
         return True
 
@@ -188,10 +414,16 @@ class Secrets:
 
     def write_dictionary(self) -> Path:
         """The router's user:password file, from users.json (0600)."""
-        path = self.dir / "router" / "usrpwd.txt"
-        lines = [f"{u.name}:{u.password}\n" for u in self.users().values()]
-        _write_private(path, "".join(lines))
+        path = self.dictionary_file
+        users = self.users()
+        # An open one may have been read or edited: say so rather than quietly replace it.
+        check_private(path)
+        _write_private(path, _dictionary(users))
         return path
+
+    @property
+    def dictionary_file(self) -> Path:
+        return self.dir / "router" / "usrpwd.txt"
 
     # -- TLS -------------------------------------------------------------
 
@@ -206,7 +438,9 @@ class Secrets:
         """A CA and a router certificate for `names` (host names and IPs) if absent;
         True if made. Files already there (your own) are used as they are."""
         cert, key = self.router_cert()
+        refuse_open_dir(self.dir)
         if self.ca_file.is_file() and cert.is_file() and key.is_file():
+            check_private(key)  # the router opens it by name
             return False
         make_certificates(self.tls_dir, names)
         return True
@@ -219,7 +453,9 @@ class Secrets:
         stack's CA (made first if there is none), so a browser or client that trusts
         `ca.pem` trusts this server too. Files already there are used as they are."""
         cert, key = self.server_cert(name)
+        refuse_open_dir(self.dir)
         if cert.is_file() and key.is_file():
+            check_private(key)  # the web server opens it by name
             return cert, key
         ca_key_file = self.tls_dir / "ca.key"
         if not (self.ca_file.is_file() and ca_key_file.is_file()):
@@ -231,6 +467,120 @@ class Secrets:
             make_certificates(self.tls_dir, names)
         issue_certificate(self.tls_dir, name, names)
         return cert, key
+
+    # -- one host's part -------------------------------------------------
+
+    def export(self, host: str, out: Path, *, force: bool = False) -> list[str]:
+        """Write into `out` (0700, files 0600) only what a `host` (HOSTS) needs: its
+        users, the CA's certificate, and for the router its dictionary and key. Refuses
+        an `out` that is not empty unless `force`. Returns what it wrote, one line each,
+        with user names and never a password."""
+        role = host_role(host)
+        users = self.users()
+        files = {**self._export_users(host, role, users), **self._export_tls(role)}
+        if role.router:
+            files.update(self._export_router(users))
+        _prepare_export_dir(out, self.dir, force)
+        kept = _other_files(out, set(files))
+        for relative, (data, _what) in files.items():
+            write_file(out / relative, data, 0o600)
+        return [f"{relative}{what}" for relative, (_, what) in files.items()] + [
+            f"{name} (already there, not part of this export)" for name in kept
+        ]
+
+    def _export_users(
+        self, host: str, role: HostRole, users: dict[str, User]
+    ) -> dict[str, tuple[bytes, str]]:
+        """users.json with the host's users; none for a host that logs in as nobody."""
+        missing = [n for n in role.users if n not in users]
+        if missing:
+            raise SecretsError(
+                f"{self.users_file} has no user {', '.join(missing)}, which a {host} host "
+                "needs: `telesocial users init` adds the stack's users (then restart the router)"
+            )
+        names = [*role.users, *(n for n in role.optional if n in users)]
+        if role.people:
+            names += sorted(n for n, u in users.items() if _is_person(u) and n not in names)
+        if not names:
+            return {}
+        chosen = {n: users[n] for n in names}
+        return {"users.json": (_users_json(chosen).encode(), f": {', '.join(names)}")}
+
+    def _export_tls(self, role: HostRole) -> dict[str, tuple[bytes, str]]:
+        """The CA's certificate, and the host's own server certificates where made."""
+        try:
+            ca = _read(self.ca_file)[0]
+        except FileNotFoundError:
+            raise SecretsError(
+                f"no {self.ca_file}: the router makes its CA on its first TLS listener "
+                "(`telesocial users router-config --listen tls/0.0.0.0:7447`); export after"
+            ) from None
+        files = {"tls/ca.pem": (ca, " (the CA's certificate, to verify the router)")}
+        for name in role.serves:
+            cert, key = self.server_cert(name)
+            if not (cert.is_file() and key.is_file()):
+                if name == "router":
+                    raise SecretsError(
+                        f"no {cert} and {key.name}: make them for the router's host name first "
+                        "(`telesocial users router-config --listen tls/0.0.0.0:7447 "
+                        "--tls-name ROUTER_HOST`)"
+                    )
+                continue  # made where it first serves off loopback; not everyone does
+            files[f"tls/{cert.name}"] = (_read(cert)[0], f" ({name}'s certificate)")
+            files[f"tls/{key.name}"] = (read_private(key), f" ({name}'s key)")
+        return files
+
+    def _export_router(self, users: dict[str, User]) -> dict[str, tuple[bytes, str]]:
+        """The router's dictionary, made afresh from users.json, and its config if any."""
+        files = {
+            "router/usrpwd.txt": (_dictionary(users).encode(), f": {len(users)} users"),
+        }
+        config = self.dir / "router" / "router.json5"
+        if config.is_file():
+            note = " (its file paths are those of `router-config --paths-as`)"
+            files["router/router.json5"] = (_read(config)[0], note)
+        return files
+
+
+def host_role(host: str) -> HostRole:
+    """HOSTS[host]; SecretsError naming the host roles there are."""
+    try:
+        return HOSTS[host]
+    except KeyError:
+        raise SecretsError(f"unknown host role {host!r}; host roles: {', '.join(HOSTS)}") from None
+
+
+def _is_person(user: User) -> bool:
+    """A user a person logs in with: a human role, and not one of the services that log
+    in with such a role (console, foxglove), whose passwords the console never checks."""
+    return user.role in HUMAN_ROLES and user.name not in SERVICE_USERS
+
+
+def _prepare_export_dir(out: Path, source: Path, force: bool) -> None:
+    """`out` made 0700; SecretsError for the source itself, a file, or a directory
+    with something in it (unless `force`)."""
+    if out.exists() and out.resolve() == source.resolve():
+        raise SecretsError(f"{out} is the secrets directory itself: export to another one")
+    if out.exists() and not out.is_dir():
+        raise SecretsError(f"{out} is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise SecretsError(
+            f"{out} is not empty: export into a new directory, or --force to replace "
+            "the files of the export in it"
+        )
+    _private_dir(out)
+    os.chmod(out, 0o700)
+    for sub in ("tls", "router"):
+        if (out / sub).is_dir():
+            os.chmod(out / sub, 0o700)
+
+
+def _other_files(out: Path, written: set[str]) -> list[str]:
+    """Files already in `out` that the export does not replace (after --force)."""
+    if not out.is_dir():
+        return []
+    there = (p.relative_to(out).as_posix() for p in out.rglob("*") if not p.is_dir())
+    return sorted(p for p in there if p not in written)
 
 
 def _interface_addresses() -> set[str]:
@@ -296,7 +646,7 @@ def make_certificates(directory: Path, names: list[str], days: int = 3650) -> No
     pem = serialization.Encoding.PEM
     key_pem = ca_key.private_bytes(pem, pkcs8, serialization.NoEncryption()).decode()
     _write_private(directory / "ca.key", key_pem)
-    (directory / "ca.pem").write_bytes(ca.public_bytes(pem))
+    _write_public(directory / "ca.pem", ca.public_bytes(pem))
     issue_certificate(directory, "router", names, days)
 
 
@@ -308,8 +658,8 @@ def issue_certificate(directory: Path, name: str, names: list[str], days: int = 
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-    ca = x509.load_pem_x509_certificate((directory / "ca.pem").read_bytes())
-    ca_key = serialization.load_pem_private_key((directory / "ca.key").read_bytes(), None)
+    ca = x509.load_pem_x509_certificate(_read(directory / "ca.pem")[0])
+    ca_key = serialization.load_pem_private_key(read_private(directory / "ca.key"), None)
     if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
         raise SecretsError(f"{directory / 'ca.key'}: not the EC key this code signs with")
     now = datetime.datetime.now(datetime.UTC)
@@ -336,4 +686,4 @@ def issue_certificate(directory: Path, name: str, names: list[str], days: int = 
     pem = serialization.Encoding.PEM
     key_pem = key.private_bytes(pem, pkcs8, serialization.NoEncryption()).decode()
     _write_private(directory / f"{name}.key", key_pem)
-    (directory / f"{name}.pem").write_bytes(cert.public_bytes(pem))
+    _write_public(directory / f"{name}.pem", cert.public_bytes(pem))

@@ -7,6 +7,10 @@
     telesocial users remove ana
     telesocial users router-config --listen tls/0.0.0.0:7447 --paths-as /secrets
                                               the compose router's config file
+    telesocial users export --for compute --out DIR
+                                              only what one host needs (HOSTS in
+                                              telesocial/secrets.py): its users and
+                                              the CA's certificate, never the CA's key
 
 The router reads users and rules when it starts: restart `telesocial up` (or
 the router container) after a change.
@@ -22,7 +26,7 @@ from pathlib import Path
 from schemas.topics import default_robot
 from telesocial.access import ROLES, describe_roles
 from telesocial.router_config import router_settings
-from telesocial.secrets import Secrets
+from telesocial.secrets import HOSTS, Secrets, write_file
 
 RESTART = "restart the router (`telesocial up`, or the router container) for it to take effect"
 
@@ -65,6 +69,20 @@ def add_users_args(parser: argparse.ArgumentParser) -> None:
     )
     config.add_argument("--tls-name", action="append", default=[], metavar="HOST")
     config.add_argument("--out", type=Path, default=None, help="default DIR/router/router.json5")
+    export = sub.add_parser(
+        "export", help="a secrets directory for another host: only the users it runs"
+    )
+    export.add_argument(
+        "--for",
+        dest="host",
+        required=True,
+        metavar="HOST-ROLE",
+        help=f"what the host runs: {', '.join(HOSTS)}",
+    )
+    export.add_argument("--out", type=Path, required=True, metavar="DIR", help="a new directory")
+    export.add_argument(
+        "--force", action="store_true", help="write into DIR even if it holds files"
+    )
 
 
 def users_main(ns: argparse.Namespace) -> int:
@@ -102,11 +120,20 @@ def users_main(ns: argparse.Namespace) -> int:
             listen, ns.robot, store, tls_names=ns.tls_name, paths_as=ns.paths_as
         )
         out = ns.out or store.dir / "router" / "router.json5"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(settings, indent=2) + "\n")
-        out.chmod(0o600)
+        write_file(out, (json.dumps(settings, indent=2) + "\n").encode(), 0o600)
         print(f"wrote {out} (listen {', '.join(listen)}, robot {ns.robot})")
+    elif action == "export":
+        export(store, ns.host, ns.out, ns.force)
     return 0
+
+
+def export(store: Secrets, host: str, out: Path, force: bool) -> None:
+    """`users export`: write the host's part and say what is in it (no password)."""
+    lines = store.export(host, out, force=force)
+    print(f"wrote {out} for a {host} host (0700, files 0600):")
+    for line in lines:
+        print(f"  {line}")
+    print(f"copy it there (`scp -rp {out} HOST:DIR`), then: {HOSTS[host].runs}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,15 @@ from pathlib import Path
 import pytest
 
 from schemas.topics import ANSWERED_BY, TOPICS
-from telesocial.access import HUMAN_ROLES, ROLES, SERVICE_ROLES, acl_config, grants_of, may
+from telesocial.access import (
+    HUMAN_ROLES,
+    ROLES,
+    SERVICE_OF_USER,
+    acl_config,
+    grants_of,
+    may,
+    may_outside,
+)
 from telesocial.router_config import ListenError, check_listeners, router_settings
 from telesocial.secrets import DEFAULT_USERS, Secrets, SecretsError
 from telesocial.zenoh_config import ZenohArgs, refusal
@@ -26,7 +34,11 @@ def putters(name: str) -> set[str]:
 
 def test_the_issue_s_rules_hold() -> None:
     assert putters("base/cmd_vel") == {"safety"}
-    assert putters("base/odom") == putters("sensors/laser") == putters("sensors/rgbd") == {"sim"}
+    assert putters("base/odom") == putters("sensors/laser") == {"sim", "ros2", "replay"}
+    assert putters("sensors/rgbd") == putters("sim/truth") == {"sim", "replay"}
+    # Nothing that steers the robot comes from the bridge or the replay tool.
+    for name in ("pilot/cmd_vel", "pilot/target", "policy/cmd_vel", "safety/estop"):
+        assert not putters(name) & {"ros2", "replay", "monitor", "visitor"}, name
     for name in ("policy/cmd_vel", "policy/shadow/cmd_vel", "policy/status"):
         assert putters(name) == {"policy"}
     assert putters("perception/tracks") == {"perception"}
@@ -53,10 +65,29 @@ def test_a_service_reads_only_what_it_subscribes() -> None:
 
 
 def test_only_a_service_is_alive_and_only_as_itself() -> None:
+    """Per user, not per role: a second user of the monitor role is not the Foxglove
+    service, and a user named after a service but of another role is not that service."""
     for role in ROLES:
-        for service in SERVICE_ROLES:
-            assert may(role, "token", f"alive/{service}/h:1") == (role == service)
+        assert not any(may(role, "token", f"alive/{s}/h:1") for s in SERVICE_OF_USER)
         assert may(role, "watch", "alive/sim/h:1")
+    for user, role in SERVICE_OF_USER.items():
+        for service in SERVICE_OF_USER:
+            assert may(role, "token", f"alive/{service}/h:1", user=user) == (service == user)
+            stats = f"node/{service}/stats"
+            assert may(role, "answer", stats, user=user) == (service == user)
+    assert not may("monitor", "token", "alive/foxglove/h:999999", user="ana")
+    assert not may("visitor", "token", "alive/foxglove/h:1", user="foxglove")  # wrong role
+
+
+def test_ros2_keys_belong_to_the_bridge_and_the_robot_side_only() -> None:
+    cmd_vel = "0/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_9c45"
+    scan = "0/scan/sensor_msgs::msg::dds_::LaserScan_/RIHS01_64c1"
+    assert {r for r in ROLES if may_outside(r, "put", cmd_vel, domain=0)} == {"ros2"}
+    assert {r for r in ROLES if may_outside(r, "sub", cmd_vel, domain=0)} == {"sim"}
+    assert {r for r in ROLES if may_outside(r, "put", scan, domain=0)} == {"sim"}
+    assert {r for r in ROLES if may_outside(r, "sub", scan, domain=0)} == {"ros2"}
+    assert not any(may_outside(r, "put", cmd_vel.replace("0/", "1/", 1), 0) for r in ROLES)
+    assert not any(may_outside(r, "put", "0/rosout/x", domain=0) for r in ROLES)
 
 
 def test_unknown_role_is_an_error() -> None:
@@ -66,23 +97,33 @@ def test_unknown_role_is_an_error() -> None:
         acl_config("robot", {"ana": "admin"})
 
 
-def test_acl_is_deny_by_default_with_one_subject_per_role_in_use() -> None:
-    acl = acl_config("r1", {"ana": "visitor", "sim": "sim", "bob": "visitor"})
+def test_acl_is_deny_by_default_with_one_subject_per_user() -> None:
+    acl = acl_config("r1", {"ana": "visitor", "sim": "sim", "bob": "visitor", "ros2": "ros2"})
     assert acl["enabled"] and acl["default_permission"] == "deny"
     assert {s["id"]: s["usernames"] for s in acl["subjects"]} == {
-        "sim": ["sim"],
-        "visitor": ["ana", "bob"],
+        "user:ana": ["ana"],
+        "user:bob": ["bob"],
+        "user:ros2": ["ros2"],
+        "user:sim": ["sim"],
     }
     assert all(r["permission"] == "allow" for r in acl["rules"])
     robot_rules = [r for r in acl["rules"] if ":ros2-domain-" not in r["id"]]
     assert all(k.startswith("r1/") for r in robot_rules for k in r["key_exprs"])
-    # Outside the robot, only the robot side's role, on one ROS 2 domain's keys (the bridge).
-    outside = {r["id"]: r["key_exprs"] for r in acl["rules"] if r not in robot_rules}
-    assert outside == {"sim:ros2-domain-0": ["0/**", "@ros2_lv/0/**"]}
+    # Outside the robot, only the bridge's and the robot side's rules, on one ROS 2 domain.
+    outside = {k for r in acl["rules"] if r not in robot_rules for k in r["key_exprs"]}
+    assert outside == {"0/**", "0/cmd_vel/**", "0/scan/**", "0/odom/**", "@ros2_lv/0/**"}
+    assert {r["id"].split(":")[0] for r in acl["rules"] if r not in robot_rules} == {"sim", "ros2"}
     ids = {r["id"] for r in acl["rules"]}
     assert all(set(p["rules"]) <= ids for p in acl["policies"])
     puts = [r for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]]
     assert {r["id"].split(":")[0]: r["key_exprs"] for r in puts}["visitor"] == ["r1/trial/feedback"]
+    policies = {p["id"]: set(p["rules"]) for p in acl["policies"]}
+    # Only the sim user may be alive as the sim; two visitors share every rule.
+    assert "user:sim:token:ingress:liveliness_token" in policies["user:sim"]
+    assert policies["user:ana"] == policies["user:bob"]
+    by_id = {r["id"]: r for r in acl["rules"]}
+    ana_tokens = [k for i in policies["user:ana"] if ":token:" in i for k in by_id[i]["key_exprs"]]
+    assert ana_tokens and not any("/alive/" in k for k in ana_tokens)  # only `@adv` plumbing
 
 
 def test_design_md_names_who_puts_and_who_reads_each_topic() -> None:

@@ -26,6 +26,7 @@ import zenoh
 
 from schemas.codec import decode, encode
 from schemas.messages import Odometry, PolicyStatus, SafetyStatus, Twist
+from telesocial.access import ROLES
 from telesocial.secrets import Secrets
 from tests.access_probe import REPO, interrupt, session
 from tests.helpers import free_port, wait_for
@@ -39,7 +40,7 @@ class Stack:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.secrets = Secrets(secrets)
         self.secrets.ensure()
-        for role in ("safety", "operator"):
+        for role in ROLES:
             self.secrets.add(f"probe-{role}", role)
         env = {k: v for k, v in os.environ.items() if not k.startswith("TELESOCIAL_")}
         self.log = secrets.parent / "up.log"
@@ -168,14 +169,16 @@ def test_only_safety_drives_the_base_and_only_the_operator_commands(stack: Stack
         session(stack.endpoint, None, None)  # no credentials: no session at all
 
     moved = {}
-    for user in ("monitor", "visitor", "operator", "policy", "perception", "sim", "recorder"):
+    # Every user `up` made, and a second user of each role, but those of the limiter's.
+    users = sorted(u for u, user in stack.secrets.users().items() if user.role != "safety")
+    for user in users:
         since = time.monotonic()
-        forge(stack, user, latest, 1.5)
+        forge(stack, user, latest, 1.0)
         moved[user] = latest.travelled(since)
     since = time.monotonic()
     forge(stack, "probe-safety", latest, 1.5)
     moved["probe-safety (allowed)"] = latest.travelled(since)
-    print(f"\nmetres the base moved under 1.5 s of forged 0.5 m/s commands: {moved}")
+    print(f"\nmetres the base moved under 1 s of forged 0.5 m/s commands, per user: {moved}")
     assert all(m < 0.02 for u, m in moved.items() if "allowed" not in u), moved
     assert moved["probe-safety (allowed)"] > 0.2, moved  # the attack works where allowed
 
@@ -223,3 +226,114 @@ def test_every_stream_still_reaches_the_readers(stack: Stack) -> None:
     expected = {"sensors/laser", "sensors/rgbd", "base/odom", "perception/tracks"}
     expected |= {"policy/cmd_vel", "base/cmd_vel", "safety/status", "sim/truth", "clock"}
     assert expected <= seen, expected - seen
+
+
+class BaseSources:
+    """How many base commands came out per source, since `reset`."""
+
+    def __init__(self, stack: Stack) -> None:
+        self.counts: dict[str, int] = {}
+        self._sub = stack.as_user("monitor").declare_subscriber(
+            f"{ROBOT}/base/cmd_vel", self._on_base
+        )
+
+    def _on_base(self, sample: zenoh.Sample) -> None:
+        source = decode(sample.payload.to_bytes(), Twist).source
+        self.counts[source] = self.counts.get(source, 0) + 1
+
+    def reset(self) -> None:
+        self.counts = {}
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def test_nobody_but_the_pilot_s_users_teleops(stack: Stack) -> None:
+    """Case 2 of issue 35: with the e-stop released, a `pilot/cmd_vel` (omega 1) put by the
+    replay tool, the bridge, a monitor or a visitor gives no base command sourced `pilot`;
+    the operator's does (the forgery works where allowed)."""
+    latest = Latest(stack)
+    assert wait_for(lambda: latest.safety is not None, timeout=10)
+    if latest.safety.estop_latched:
+        assert stack.query("operator", "safety/control", {"op": "reset", "reason": "acl test"})
+    assert wait_for(lambda: latest.safety is not None and not latest.safety.estop_latched)
+    assert wait_for(lambda: latest.base is not None, timeout=10)
+    sources = BaseSources(stack)
+    piloted: dict[str, int] = {}
+    users = sorted(stack.secrets.users())
+    try:
+        for user in [*users, "operator"]:  # the operator again, last: allowed
+            s = stack.as_user(user)
+            sources.reset()
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                # Stamped as the stack's latest base command: fresh on the stack's clock.
+                assert latest.base is not None
+                teleop = Twist(header=latest.base.header, v=0.0, omega=1.0, source="pilot")
+                s.put(f"{ROBOT}/pilot/cmd_vel", encode(teleop))
+                time.sleep(0.05)
+            time.sleep(0.3)
+            piloted[user] = sources.counts.get("pilot", 0)
+    finally:
+        sources.close()
+    print(f"\nbase commands sourced pilot during 1 s of forged teleop, per user: {piloted}")
+    allowed = {u for u in users if stack.secrets.users()[u].role in ("operator", "sim")}
+    assert all(n == 0 for u, n in piloted.items() if u not in allowed), piloted
+    assert piloted["operator"] > 5, piloted  # the teleop path works for its users
+
+
+def test_nobody_poses_as_another_user_s_service(stack: Stack) -> None:
+    """Case 3: a monitor (and every other user) declaring the Foxglove service's token, or
+    the limiter's, is not listed by the operator's liveliness query, nor by `top`."""
+    tokens = [
+        stack.as_user(user).liveliness().declare_token(f"{ROBOT}/alive/{service}/forged:999999")
+        for user in ("monitor", "visitor", "replay", "ros2", "probe-safety", "foxglove")
+        for service in ("foxglove", "safety", "sim")
+    ]
+    try:
+        time.sleep(1.0)
+        replies = stack.as_user("operator").liveliness().get(f"{ROBOT}/alive/**", timeout=2)
+        keys = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        forged = sorted(k for k in keys if k.endswith("/forged:999999"))
+        # Only the foxglove user's own token is its: the one forged key that may stand.
+        assert forged == [f"{ROBOT}/alive/foxglove/forged:999999"], forged
+    finally:
+        for token in tokens:
+            token.undeclare()
+
+
+def test_a_replay_onto_the_live_robot_is_refused_or_plays_no_command(
+    stack: Stack, tmp_path: Path
+) -> None:
+    """Case 4: `telesocial replay` of a collected episode (teleop and all) onto the live
+    robot refuses; with --onto-live it says so, plays the sensors, and no base command
+    comes out sourced `pilot`; --commands with it is refused."""
+    from evaluation.collect import collect
+
+    recording = tmp_path / "ep.mcap"
+    collect("group", 200, 0, recording, progress=False)
+    secrets = ["--secrets", str(stack.secrets.dir), "--speed", "4", "--quiet"]
+    refused = stack.cli("replay", str(recording), *secrets)
+    assert refused.returncode == 1 and "is live" in refused.stderr, refused.stderr
+    both = stack.cli("replay", str(recording), "--onto-live", "--commands", *secrets)
+    assert both.returncode == 2 and "never plays commands" in both.stderr, both.stderr
+
+    latest = Latest(stack)
+    assert wait_for(lambda: latest.safety is not None, timeout=10)
+    if latest.safety.estop_latched:
+        assert stack.query("operator", "safety/control", {"op": "reset", "reason": "acl test"})
+    sources = BaseSources(stack)
+    try:
+        played = stack.cli("replay", str(recording), "--onto-live", "--json", *secrets[:2])
+        time.sleep(0.5)
+        counts = dict(sources.counts)
+    finally:
+        sources.close()
+    assert played.returncode == 0, played.stderr
+    assert "ONTO LIVE ROBOT" in played.stderr, played.stderr
+    status = json.loads(played.stdout)
+    print(f"\nreplay --onto-live: {status['sent']} sent; base commands by source {counts}")
+    assert status["sent"] > 0
+    assert status["sent_by_topic"].get("sensors/laser", 0) > 0, status
+    assert status["sent_by_topic"].get("pilot/cmd_vel", 0) == 0, status
+    assert counts.get("pilot", 0) == 0, counts

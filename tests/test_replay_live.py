@@ -4,7 +4,9 @@ A lockstep collection with the Kalman tracker in the loop records the sensors,
 the odometry, the pilot's target choice and the tracks that tracker made of
 them. `telesocial up --only perception` (authenticated, access control on)
 runs the perception service; `telesocial replay` plays `sensors/*`,
-`base/odom` and `pilot/target` back into it as the `replay` user (role sim).
+`base/odom` and, told to (`--commands`: the pilot's target is a command),
+`pilot/target` back into it as the `sim` user (the robot side, whose role
+puts the target; no sim runs on this prefix, so nothing mixes).
 Same tracker, same input, same time base (the recorded header stamps: the
 tracker runs on stamps, never on the wall clock) -> the same tracks: every
 recorded tracks message comes back byte for byte (ids, positions, velocities,
@@ -102,14 +104,21 @@ def test_replayed_sensors_give_the_recorded_tracks(tmp_path: Path) -> None:
         _, err = denied.communicate(timeout=60)
         assert denied.returncode == 1 and "may not publish on sensors/laser" in err, err
 
+        # The target is a command: not played without --commands, and not by the `replay`
+        # user, whose role may put no command.
         topics = ("--topics", "sensors/*", "base/odom", "pilot/target")
-        played = replay(recording, endpoint, secrets, *topics, "--speed", "4")
+        denied = replay(recording, endpoint, secrets, *topics, "--commands")
+        _, err = denied.communicate(timeout=60)
+        assert denied.returncode == 1 and "may not publish on pilot/target" in err, err
+        played = replay(
+            recording, endpoint, secrets, *topics, "--speed", "4", "--commands", "--user", "sim"
+        )
         out, err = played.communicate(timeout=120)
         assert played.returncode == 0, err
+        assert "PLAYING RECORDED COMMANDS: pilot/target" in err, err
         status = json.loads(out)
         assert status["sent"] == 4 * STEPS and status["skipped"] == 0, status
-        assert wait_for(lambda: len(got) >= STEPS, 10), len(got)
-        sub.undeclare()
+        wait_for(lambda: len(got) >= STEPS, 10)
         replies = monitor.get(f"{ROBOT}/node/perception/stats", timeout=2)
         stats = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
         counters = stats[0]["counters"] if stats else {}
@@ -117,6 +126,7 @@ def test_replayed_sensors_give_the_recorded_tracks(tmp_path: Path) -> None:
         # Every frame whole: no scan late for its frame, none dropped, none without odometry.
         assert counters.get("frames") == STEPS, counters
         assert not [k for k in counters if k.startswith(("dropped_", "frames_"))], counters
+        sub.undeclare()
     finally:
         if monitor is not None:
             monitor.close()
