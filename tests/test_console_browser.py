@@ -4,7 +4,9 @@ The page shows the robot and a track; `use lstm` swaps the policy; the e-stop
 button zeroes the base within 0.5 s as an independent subscriber sees it; the
 feedback button gives a press and a release; an arrow key turns the robot; a
 visitor sees the scene and the button only, and a request forged over its own
-WebSocket is refused by the server. Screenshots go to the test's folder.
+WebSocket is refused by the server; a visitor's open page goes to the login page
+when the user is removed, and the log out button ends the session. Screenshots
+go to the test's folder.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 import pytest
 
 from tests.console_browser import Stack, chromium_path, log_in
-from tests.helpers import wait_for
+from tests.helpers import LOADED, wait_for
 
 pytestmark = pytest.mark.timeout(300)
 ROBOT = "consoletest"
@@ -186,5 +188,43 @@ def test_a_visitor_presses_the_button_and_cannot_swap_the_policy(
         # And the server never sent it what its panels do not show.
         topics = page.evaluate("Object.keys(window.consoleState.topics)")
         assert "policy/status" not in topics and "safety/status" not in topics, topics
+    finally:
+        context.close()
+
+
+def _visitor_page(browser: Any, stack: Stack, name: str) -> tuple[Any, Any]:
+    """A new visitor `name`, logged in on a page of its own, its socket connected."""
+    stack.secrets.add(name, "visitor")
+    context = browser.new_context(viewport={"width": 1200, "height": 800})
+    page = context.new_page()
+    log_in(page, stack.url, name, stack.password(name))
+    page.wait_for_function("document.getElementById('conn').textContent === 'connected'")
+    return context, page
+
+
+def test_a_removed_visitor_s_open_page_goes_to_the_login_page(browser: Any, stack: Stack) -> None:
+    context, page = _visitor_page(browser, stack, "vic")
+    try:
+        removed = time.monotonic()
+        stack.secrets.remove("vic")  # `telesocial users remove vic`, the console left running
+        page.wait_for_url(f"{stack.url}/login?ended=*", timeout=int(2000 * LOADED))
+        took = time.monotonic() - removed
+        print(f"\nuser removed -> the page at the login page in {took * 1000:.0f} ms")
+        assert took < 2.0 * LOADED
+        assert page.inner_text("#login-error") == "logged out: user removed"
+        page.goto(f"{stack.url}/")  # the page's cookie is refused from now on
+        assert page.url == f"{stack.url}/login"
+    finally:
+        context.close()
+
+
+def test_the_log_out_button_ends_the_session(browser: Any, stack: Stack) -> None:
+    context, page = _visitor_page(browser, stack, "lee")
+    try:
+        page.click("#logout")
+        page.wait_for_url(f"{stack.url}/login?ended=*", timeout=5000)
+        assert page.inner_text("#login-error") == "logged out"
+        page.goto(f"{stack.url}/")
+        assert page.url == f"{stack.url}/login"
     finally:
         context.close()

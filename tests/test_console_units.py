@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -10,12 +11,23 @@ import pytest
 from schemas.messages import Feedback, Header, Message, Twist
 from services.console.__main__ import parse_listen
 from services.console.actions import ActionError, Actions, Desk
-from services.console.auth import LoginError, Logins
+from services.console.auth import (
+    EXPIRED,
+    LOGGED_OUT,
+    PASSWORD_CHANGED,
+    ROLE_CHANGED,
+    USER_REMOVED,
+    USERS_UNREADABLE,
+    LoginError,
+    Logins,
+    Throttled,
+    UsersFile,
+)
 from services.console.outbox import Outbox
 from services.console.views import SCENE_TOPICS, topics_for
 from telesocial.endpoints import QueryReply
 from telesocial.router_config import is_loopback_host as is_loopback
-from telesocial.secrets import User
+from telesocial.secrets import Secrets, SecretsError, User
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -207,8 +219,156 @@ def test_logins_give_the_users_role_and_refuse_the_rest() -> None:
             logins.login(service, f"pw-{service}")
     clock.t = 11
     assert logins.session(session.token) is None  # expired
-    assert logins.counters == {"logins": 1, "login_failures": 6}
-    assert Logins(None).login(None, None).role == "operator"  # no secrets: loopback only
+    assert [(e.user, e.reason) for e in logins.sweep()] == [("ana", EXPIRED)]
+    assert logins.sweep() == []  # told once
+    assert logins.counters["logins"] == 1 and logins.counters["login_failures"] == 6
+    assert logins.counters["sessions_ended"] == 1
+
+
+def test_an_open_console_keeps_no_sessions_and_ends_none() -> None:
+    logins = Logins(None, ttl=10)
+    session = logins.login(None, None)
+    assert session.role == "operator"  # no secrets: loopback only
+    assert logins.session(session.token) is None  # nothing kept: the app makes a new one
+    assert logins.sweep() == []
+
+
+class Users:
+    """users.json as a dict a test edits, as `telesocial users` edits the file."""
+
+    def __init__(self) -> None:
+        self.users = _users()
+        self.broken = False
+
+    def __call__(self) -> dict[str, User]:
+        if self.broken:
+            raise SecretsError("users.json is malformed: Expecting value")
+        return dict(self.users)
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        (lambda u: u.pop("ana"), USER_REMOVED),
+        (lambda u: u.update(ana=User("ana", "visitor", "pw-new")), PASSWORD_CHANGED),
+        (lambda u: u.update(ana=User("ana", "operator", "pw-other")), ROLE_CHANGED),
+    ],
+    ids=["removed", "rotated", "role-changed"],
+)
+def test_a_changed_user_ends_its_sessions_and_no_other(change: Any, reason: str) -> None:
+    users = Users()
+    logins = Logins(users, ttl=100, clock=Clock())
+    ana = [logins.login("ana", "pw-ana"), logins.login("ana", "pw-ana")]  # two browsers
+    op = logins.login("operator", "pw-op")
+    assert logins.sweep() == []
+    change(users.users)
+    ended = logins.sweep()
+    assert sorted((e.token, e.reason) for e in ended) == sorted((s.token, reason) for s in ana)
+    assert all(logins.session(s.token) is None for s in ana)
+    assert logins.session(op.token) == op and logins.sweep() == []
+
+
+def test_a_lookup_ends_a_changed_session_and_the_sweep_says_why() -> None:
+    users = Users()
+    logins = Logins(users, ttl=100, clock=Clock())
+    session = logins.login("ana", "pw-ana")
+    users.users["ana"] = User("ana", "visitor", "pw-rotated")
+    assert logins.session(session.token) is None  # refused at once, before any sweep
+    assert [e.reason for e in logins.sweep()] == [PASSWORD_CHANGED]
+    other = logins.login("ana", "pw-rotated")
+    logins.logout(other.token)
+    logins.logout(other.token)  # twice: told once
+    logins.logout(None)
+    assert [(e.token, e.reason) for e in logins.sweep()] == [(other.token, LOGGED_OUT)]
+
+
+def test_unreadable_users_end_every_session_and_are_counted() -> None:
+    users = Users()
+    logins = Logins(users, ttl=100, clock=Clock())
+    sessions = [logins.login("ana", "pw-ana"), logins.login("operator", "pw-op")]
+    users.broken = True  # nobody's password can be confirmed: fail closed
+    assert {e.reason for e in logins.sweep()} == {USERS_UNREADABLE}
+    assert all(logins.session(s.token) is None for s in sessions)
+    assert logins.counters["users_unreadable"] == 1
+    assert logins.sweep() == []  # no sessions left: the file is not read again
+    assert logins.counters["users_unreadable"] == 1
+    with pytest.raises(SecretsError, match="malformed"):
+        logins.login("ana", "pw-ana")
+
+
+def _fail(logins: Logins, name: str, address: str | None = "10.0.0.1") -> float:
+    """One wrong password; the wait it was refused with, 0 if it was merely wrong."""
+    try:
+        logins.login(name, "wrong", address)
+    except Throttled as exc:
+        return exc.retry_after
+    except LoginError:
+        return 0.0
+    raise AssertionError("a wrong password logged in")
+
+
+def test_failed_logins_of_a_name_wait_1_s_doubling_to_60_and_a_success_forgives() -> None:
+    clock = Clock()
+    logins = Logins(Users(), clock=clock)
+    assert [_fail(logins, "ana", f"10.0.0.{i}") for i in range(3)] == [0, 0, 0]
+    waits = []
+    for i in range(9):  # each wait sat out, then another wrong password
+        waits.append(_fail(logins, "ana", f"10.0.1.{i}"))
+        clock.t += waits[-1]
+        assert _fail(logins, "ana", f"10.0.1.{i}") == 0  # allowed again, and wrong again
+    assert waits == [1, 2, 4, 8, 16, 32, 60, 60, 60]
+    # While locked even the right password is refused: the lock tells a guesser nothing.
+    with pytest.raises(Throttled, match="try again in 60 s") as err:
+        logins.login("ana", "pw-ana", "10.0.2.1")
+    assert err.value.retry_after == 60
+    clock.t += 60
+    logins.login("ana", "pw-ana", "10.0.2.1")
+    assert _fail(logins, "ana", "10.0.2.2") == 0  # forgiven: three free failures again
+    assert logins.counters["throttled"] == 10
+
+
+def test_failed_logins_from_an_address_lock_every_name_from_it_only() -> None:
+    clock = Clock()
+    logins = Logins(Users(), clock=clock)
+    for name in ("ghost", "ana", "zed"):  # a guesser trying names, one failure each
+        assert _fail(logins, name, "10.9.9.9") == 0
+    assert _fail(logins, "operator", "10.9.9.9") == 1.0
+    logins.login("operator", "pw-op", "10.0.0.2")  # another address is not locked
+    clock.t = 1.0
+    assert _fail(logins, "someone", "10.9.9.9") == 0  # the wait sat out: wrong, now 2 s
+    assert _fail(logins, "someone", "10.9.9.9") == 2.0
+    clock.t = 3.0
+    logins.login("ana", "pw-ana", "10.9.9.9")  # a success forgives the address
+    assert _fail(logins, "x", "10.9.9.9") == 0 and _fail(logins, "y", "10.9.9.9") == 0
+
+
+def test_a_flood_of_names_is_forgotten_oldest_first() -> None:
+    from services.console.auth import Throttle
+
+    clock = Clock()
+    throttle = Throttle(clock, free=1, keys=100)
+    for i in range(1000):
+        throttle.fail(f"name-{i}")
+    assert throttle.wait("name-0") == 0 and throttle.wait("name-999") == 1.0
+    assert len(throttle._failures) == 100
+
+
+def test_users_file_re_reads_only_when_users_json_changes(tmp_path: Path) -> None:
+    store = Secrets(tmp_path / "secrets")
+    store.ensure()
+    store.add("rita", "visitor")
+    users = UsersFile(store)
+    logins = Logins(users, ttl=100, clock=Clock())
+    session = logins.login("rita", store.password_of("rita"))
+    for _ in range(50):
+        assert logins.session(session.token) == session
+    assert users.reads == 1  # 51 checks, one read
+    store.rotate("rita")  # same size, same second maybe: a new file all the same
+    assert logins.session(session.token) is None and users.reads == 2
+    assert [e.reason for e in logins.sweep()] == [PASSWORD_CHANGED]
+    (tmp_path / "secrets" / "users.json").unlink()
+    with pytest.raises(SecretsError, match="no secrets"):
+        users()
 
 
 def test_a_visitor_is_sent_the_scene_only() -> None:

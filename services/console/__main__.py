@@ -16,9 +16,12 @@ stack (`telesocial users add ana --role visitor`) and gets that user's role;
 the operator's own password is in `.secrets/users.json` on the robot. Loopback
 is not exempt: any process or person with a shell on the robot can reach
 127.0.0.1, and the console can move the robot, so a login ties it to someone
-who may read the secrets. Without secrets (`telesocial up --no-auth`), the
-router is open to everyone on the machine anyway: the console then needs no
-login on loopback, and refuses to listen anywhere else (auth.py).
+who may read the secrets. A session ends at logout, when its user's password
+is rotated, the user removed or its role changed, and after 12 h: its open
+page is closed within a second; failed logins are throttled (auth.py).
+Without secrets (`telesocial up --no-auth`), the router is open to everyone on
+the machine anyway: the console then needs no login on loopback, and refuses
+to listen anywhere else (auth.py).
 
 The console's own Zenoh user is `console` (role operator, made with the
 stack's users): it acts for the people logged in, after checking each
@@ -48,7 +51,7 @@ from pathlib import Path
 
 from services.console.actions import Actions
 from services.console.app import Console, make_app
-from services.console.auth import Logins
+from services.console.auth import Logins, UsersFile
 from services.console.bridge import Bridge
 from telesocial.logs import setup_logging
 from telesocial.node import Node
@@ -134,8 +137,13 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         logins = Logins(None)
     else:
-        logins = Logins(store.users)
-        if args.user is None and CONSOLE_USER in store.users():
+        logins = Logins(UsersFile(store))  # re-read when users.json changes
+        try:
+            users = store.users()  # refused in one line if others may read it (ssh's rule)
+        except SecretsError as exc:
+            log.error("console: %s", exc)
+            return 2
+        if args.user is None and CONSOLE_USER in users:
             args.user = CONSOLE_USER  # its own user, not the person at the robot's
     tls = exposed or ns.tls
     ssl: dict[str, str] = {}
@@ -165,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             host=host,
             port=port,
             log_level="warning",
-            lifespan="off",
+            lifespan="on",  # the sweep that closes the sockets of ended sessions
             ws="websockets-sansio",
             ws_max_size=64 * 1024,
             **ssl,  # type: ignore[arg-type]

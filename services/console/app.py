@@ -2,9 +2,19 @@
 
 Routes: `/` the page (static/, plain JS and a canvas: no build step, nothing
 fetched from elsewhere), `/login` (GET the form, POST `{"user", "password"}`),
-`/logout`, `/ws` the WebSocket. The page never gets a session it did not log
-in for, and the WebSocket accepts only a session cookie and a page of this
-origin (a page elsewhere cannot ride a cookie into it).
+`/logout` (POST), `/ws` the WebSocket. The page never gets a session it did
+not log in for, and the WebSocket accepts only a session cookie and a page of
+this origin (a page elsewhere cannot ride a cookie into it): it is closed with
+4403 for another site's page and 4401 with no live session, after the
+handshake, so the page can read why (a refused handshake is a bare 1006).
+
+A POST must come from this origin (or name none), say `application/json` (a
+form posts without a preflight from any site: 415) and carry at most
+MAX_BODY bytes (413); a login that failed too often is answered 429 with
+Retry-After (auth.py). Sessions end (auth.py: logout, a rotated password, a
+removed user, a changed role, expiry): every SWEEP_PERIOD the app asks which
+did and closes their sockets with 4401 and the reason, and each request on a
+socket checks its session first.
 
 Per WebSocket: its Outbox (outbox.py) drained by a sender task at most 20
 times a second, and its requests each checked (actions.py) then run —
@@ -18,6 +28,8 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
+from collections.abc import AsyncIterator, Mapping
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
@@ -27,35 +39,121 @@ from starlette.requests import Request as HttpRequest
 from starlette.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
-from starlette.websockets import WebSocket, WebSocketDisconnect
+from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
 from services.console.actions import ActionError, Actions, Desk
-from services.console.auth import COOKIE, LoginError, Logins, Session
+from services.console.auth import COOKIE, LoginError, Logins, Session, Throttled
 from services.console.bridge import Bridge
 from services.console.outbox import Outbox
 from services.console.views import PANELS
+from telesocial.errors import TelesocialError
 
 log = logging.getLogger(__name__)
 
 STATIC = Path(__file__).parent / "static"
 #: Requests of one browser running at once (each a query); more are refused as busy.
 MAX_PENDING = 8
+#: How often the open sockets' sessions are checked (a removed user's socket closes
+#: within about this).
+SWEEP_PERIOD = 0.25
+#: The largest POST body: a login is a name and a password.
+MAX_BODY = 4096
+#: Close codes: no live session (log in; the reason says why it ended), another site.
+CLOSE_LOGIN = 4401
+CLOSE_ORIGIN = 4403
+
+
+class Refused(TelesocialError):
+    """An HTTP request refused before it is looked at: its status and why."""
+
+    def __init__(self, status: int, error: str) -> None:
+        super().__init__(error)
+        self.status = status
+
+    def response(self) -> Response:
+        return JSONResponse({"error": str(self)}, status_code=self.status)
+
+
+def same_origin(headers: Mapping[str, str]) -> bool:
+    """No Origin (not a browser's cross-site request) or this very host's."""
+    origin = headers.get("origin")
+    return origin is None or urlsplit(origin).netloc == headers.get("host")
+
+
+async def json_body(request: HttpRequest) -> bytes:
+    """The body of a state-changing POST, or Refused: another site's page (403), not
+    JSON (415: a form needs no CORS preflight, so any site's page can post one), more
+    than MAX_BODY bytes (413, counted as they come: a chunked body has no length)."""
+    if not same_origin(request.headers):
+        raise Refused(403, "another site's page")
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media != "application/json":
+        raise Refused(415, "send JSON (Content-Type: application/json)")
+    length = request.headers.get("content-length", "0")
+    if not length.isdigit() or int(length) > MAX_BODY:
+        raise Refused(413, f"a body of at most {MAX_BODY} bytes")
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > MAX_BODY:
+            raise Refused(413, f"a body of at most {MAX_BODY} bytes")
+    return bytes(body)
 
 
 class Console:
-    """The app's state: who is logged in, the bridge, the actions."""
+    """The app's state: who is logged in, the bridge, the actions, the open sockets."""
 
     def __init__(self, bridge: Bridge, actions: Actions, logins: Logins, tls: bool) -> None:
         self.bridge = bridge
         self.actions = actions
         self.logins = logins
         self.tls = tls
+        #: Session token -> its open sockets; touched on the event loop only.
+        self._sockets: dict[str, set[WebSocket]] = {}
+        self._watcher: asyncio.Task[None] | None = None
+        self.counters = {"cross_site": 0, "not_json": 0, "too_large": 0, "bad_body": 0}
 
-    def session_of(self, cookies: dict[str, str]) -> Session | None:
+    def session_of(self, cookies: Mapping[str, str]) -> Session | None:
         session = self.logins.session(cookies.get(COOKIE))
         if session is None and self.logins.open:
             session = self.logins.login(None, None)
         return session
+
+    def _alive(self, session: Session) -> bool:
+        return self.logins.open or self.logins.session(session.token) is not None
+
+    # -- sessions that end -----------------------------------------------
+
+    @contextlib.asynccontextmanager
+    async def lifespan(self, _app: Starlette) -> AsyncIterator[None]:
+        self._watch_sessions()
+        try:
+            yield
+        finally:
+            if self._watcher is not None:
+                self._watcher.cancel()
+
+    def _watch_sessions(self) -> None:
+        """The sweeper, started once (by the lifespan, or the first socket where the
+        server runs none)."""
+        if self._watcher is None or self._watcher.done():
+            self._watcher = asyncio.get_running_loop().create_task(self._sweep_forever())
+
+    async def _sweep_forever(self) -> None:
+        while True:
+            await asyncio.sleep(SWEEP_PERIOD)
+            try:
+                await self.end_sessions()
+            except Exception:  # a bug here must not leave ended sessions open for good
+                log.exception("console: the session sweep failed")
+
+    async def end_sessions(self) -> None:
+        """Close the sockets of every session that ended, with 4401 and why."""
+        for ended in self.logins.sweep():
+            sockets = self._sockets.pop(ended.token, set())
+            log.info("console: %s's session ended (%s)", ended.user, ended.reason)
+            for ws in sockets:
+                await _close(ws, CLOSE_LOGIN, ended.reason)
 
     # -- HTTP ------------------------------------------------------------
 
@@ -70,12 +168,26 @@ class Console:
     async def login_page(self, _request: HttpRequest) -> Response:
         return FileResponse(STATIC / "login.html")
 
+    async def _body(self, request: HttpRequest) -> bytes:
+        """json_body, its refusals counted."""
+        try:
+            return await json_body(request)
+        except Refused as exc:
+            kind = {403: "cross_site", 415: "not_json", 413: "too_large"}[exc.status]
+            self.counters[kind] += 1
+            raise
+
     async def login(self, request: HttpRequest) -> Response:
         try:
-            body = json.loads(await request.body())
-            if not isinstance(body, dict):
-                raise LoginError('send {"user": ..., "password": ...}')
-            session = self.logins.login(body.get("user"), body.get("password"))
+            name, password = _credentials(await self._body(request))
+            address = request.client.host if request.client else None
+            session = self.logins.login(name, password, address)
+        except Refused as exc:
+            if exc.status == 400:
+                self.counters["bad_body"] += 1
+            return exc.response()
+        except Throttled as exc:
+            return _too_many(exc)
         except (LoginError, ValueError) as exc:
             await asyncio.sleep(0.3)  # guessing passwords is slow
             return JSONResponse({"error": str(exc)}, status_code=401)
@@ -91,23 +203,40 @@ class Console:
         return response
 
     async def logout(self, request: HttpRequest) -> Response:
+        try:
+            await self._body(request)  # the same guards: a logout changes state too
+        except Refused as exc:
+            return exc.response()
         self.logins.logout(request.cookies.get(COOKIE))
-        response = RedirectResponse("/login", status_code=303)
+        await self.end_sessions()  # its sockets close now, not at the next sweep
+        response = JSONResponse({"ok": True})
         response.delete_cookie(COOKIE)
         return response
 
     # -- WebSocket -------------------------------------------------------
 
     async def socket(self, ws: WebSocket) -> None:
-        session = self.session_of(ws.cookies)
-        origin = ws.headers.get("origin")
-        if origin is not None and urlsplit(origin).netloc != ws.headers.get("host"):
-            await ws.close(code=4403, reason="another site's page")
+        self._watch_sessions()
+        if not same_origin(ws.headers):
+            self.counters["cross_site"] += 1
+            await _refuse(ws, CLOSE_ORIGIN, "another site's page")
             return
+        session = self.session_of(ws.cookies)
         if session is None:
-            await ws.close(code=4401, reason="log in first")
+            await _refuse(ws, CLOSE_LOGIN, "log in first")
             return
         await ws.accept()
+        self._sockets.setdefault(session.token, set()).add(ws)
+        try:
+            await self._serve(ws, session)
+        finally:
+            sockets = self._sockets.get(session.token)
+            if sockets is not None:
+                sockets.discard(ws)
+                if not sockets:
+                    del self._sockets[session.token]
+
+    async def _serve(self, ws: WebSocket, session: Session) -> None:
         loop = asyncio.get_running_loop()
         wake = asyncio.Event()
         outbox = Outbox()
@@ -127,8 +256,12 @@ class Console:
         sender = asyncio.create_task(self._send(ws, outbox, wake))
         pending: set[asyncio.Task[None]] = set()
         try:
-            while True:
+            # Until the browser goes or end_sessions closes this socket.
+            while ws.application_state == WebSocketState.CONNECTED:
                 text = await ws.receive_text()
+                if not self._alive(session):
+                    await self.end_sessions()  # ended since the last sweep: not acted on
+                    break
                 self._take(desk, text, outbox, pending)
         except WebSocketDisconnect:
             pass
@@ -191,6 +324,34 @@ class Console:
                     wake.set()  # what came in meanwhile goes in the next slot
 
 
+def _credentials(body: bytes) -> tuple[object, object]:
+    """The user and password a login's body names; Refused (400) if it is no JSON object."""
+    try:
+        data = json.loads(body)
+    except ValueError as exc:  # UnicodeDecodeError too
+        raise Refused(400, f"the body is not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise Refused(400, 'send {"user": ..., "password": ...}')
+    return data.get("user"), data.get("password")
+
+
+def _too_many(exc: Throttled) -> Response:
+    retry = str(math.ceil(exc.retry_after))
+    return JSONResponse({"error": str(exc)}, status_code=429, headers={"Retry-After": retry})
+
+
+async def _refuse(ws: WebSocket, code: int, reason: str) -> None:
+    """Accept, then close with why: a page reads a close code, not a refused handshake."""
+    await ws.accept()
+    await _close(ws, code, reason)
+
+
+async def _close(ws: WebSocket, code: int, reason: str) -> None:
+    # The browser may be gone already, or the socket closing on its own.
+    with contextlib.suppress(RuntimeError, WebSocketDisconnect, OSError):
+        await ws.close(code=code, reason=reason)
+
+
 def _id_of(text: str) -> int | None:
     """The id of a request that failed its checks, if it had a readable one."""
     try:
@@ -202,13 +363,14 @@ def _id_of(text: str) -> int | None:
 
 def make_app(console: Console) -> Starlette:
     return Starlette(
+        lifespan=console.lifespan,
         routes=[
             Route("/", console.index),
             Route("/login", console.login_page, methods=["GET"]),
             Route("/login", console.login, methods=["POST"]),
-            Route("/logout", console.logout),
+            Route("/logout", console.logout, methods=["POST"]),
             Route("/favicon.ico", console.no_icon),
             WebSocketRoute("/ws", console.socket),
             Mount("/static", StaticFiles(directory=STATIC), name="static"),
-        ]
+        ],
     )

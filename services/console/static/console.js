@@ -22,10 +22,21 @@ function connect() {
   ws.onopen = () => setConn(true);
   ws.onclose = (e) => {
     setConn(false, e.reason);
-    if (e.code === 4401) { location.href = "/login"; return; }
+    // 4401: no live session (logged out, the password changed, the user removed, its
+    // role changed, expired): the login page says which; reconnecting would not help.
+    if (e.code === 4401) { loggedOut(e.reason); return; }
     setTimeout(connect, 1000);
   };
   ws.onmessage = (e) => onBatch(JSON.parse(e.data));
+}
+function loggedOut(why) {
+  location.href = "/login?ended=" + encodeURIComponent(why || "log in");
+}
+// A POST of JSON, as the server takes state changes (a form post it refuses).
+async function logOut() {
+  await fetch("/logout", {method: "POST", body: "{}", headers: {"Content-Type": "application/json"}})
+    .catch(() => null);
+  loggedOut("logged out");
 }
 function setConn(ok, why) {
   $("conn").textContent = ok ? "connected" : `disconnected${why ? ": " + why : ""}`;
@@ -69,6 +80,7 @@ function hello(e) {
   $("me").textContent = `${e.user} (${e.role})`;
   $("robot").textContent = `robot ${e.robot}`;
   $("logout").hidden = !e.login;
+  $("logout").onclick = logOut;
   for (const el of document.querySelectorAll("[data-panel]")) {
     el.hidden = !e.panels.includes(el.dataset.panel);
   }
