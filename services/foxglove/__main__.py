@@ -12,9 +12,15 @@ ws://HOST:8765) with:
 
 Read-only: the server offers no capability (no client publish, parameters or
 services), and the service logs in as `foxglove`, role `monitor`, which may
-put nothing. It listens on loopback by default: the protocol has no
-authentication of its own, so reach it from another machine over an SSH
-tunnel (`ssh -L 8765:localhost:8765 robot`) rather than opening it (`--host`).
+put nothing. The protocol has no authentication of its own, and the SDK no
+hook on the upgrade request, so the SDK server listens on a private loopback
+port behind a front (front.py) that checks each request (gate.py): a browser
+Origin on the allowlist (`--allow-origin`; default the Foxglove app and
+loopback origins), the token where one is required (`--token`,
+`--token-file`), TLS (`--tls`). Refusals get HTTP 403 and are counted
+("refused_origin", "refused_token"). It listens on loopback by default; off
+loopback (`--host`) it refuses to start (exit 2) without TLS and a token. From
+another machine, an SSH tunnel (`ssh -L 8765:localhost:8765 robot`) needs neither.
 Messages that do not decode as their topic's type are dropped, never
 forwarded, and counted (`telesocial top --json`: the node's counters,
 "rejected_<topic>"); nothing is decoded for a channel no client subscribes to,
@@ -24,6 +30,7 @@ unless the scene draws it.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import os
 import sys
@@ -34,17 +41,25 @@ import foxglove
 from schemas.codec import decode, json_schema_bytes
 from schemas.errors import SchemaError
 from schemas.topics import TOPICS, relative
+from services.foxglove.front import Front
+from services.foxglove.gate import FrontSettings, StartRefused, add_front_args, front_settings
+from services.foxglove.inner import HOST, private_tls
 from telesocial.endpoints import RawSample
 from telesocial.node import Node
 from telesocial.scene import INPUTS, SCENE_TOPIC, SCHEMA_NAME, SceneBuilder, schema_data
 from telesocial.service import service_main
+from telesocial.zenoh_config import add_zenoh_args
 
 log = logging.getLogger(__name__)
 PORT_ENV = "TELESOCIAL_FOXGLOVE_PORT"
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--host", default="127.0.0.1", help="listen address (loopback)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="listen address (default loopback; off loopback only with TLS and a token)",
+    )
     parser.add_argument(
         "--port",
         type=int,
@@ -52,6 +67,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
         help=f"WebSocket port (default ${PORT_ENV} or 8765; 0: any free one)",
     )
     parser.add_argument("--scene-rate", type=float, default=10.0, help="scene updates/s at most")
+    add_front_args(parser)
 
 
 class FoxgloveBridge:
@@ -112,24 +128,70 @@ class FoxgloveBridge:
             channel.close()
 
 
-def start(node: Node, ns: argparse.Namespace) -> None:
+def start(node: Node, ns: argparse.Namespace, settings: FrontSettings) -> None:
     if not 0 < ns.scene_rate <= 100:
         raise ValueError(f"--scene-rate must be in (0, 100], not {ns.scene_rate}")
     bridge = FoxgloveBridge(node)
     # No capabilities: Foxglove clients can look, never publish, set or call anything.
+    # Loopback, any port, a certificate only the front trusts: only the front gets in.
+    inner = private_tls()
     server = foxglove.start_server(
-        name=f"telesocial {node.robot}", host=ns.host, port=ns.port, capabilities=[]
+        name=f"telesocial {node.robot}",
+        host=HOST,
+        port=0,
+        capabilities=[],
+        tls_cert=inner.cert_pem,
+        tls_key=inner.key_pem,
     )
-    print(f"foxglove: ws://{ns.host}:{server.port} (robot {node.robot})", flush=True)
-    node.subscribe_raw(node.key("**"), bridge.on_sample)
-    node.every(1.0 / ns.scene_rate, bridge.publish_scene, name="scene")
-    node.ready()
+    front = Front(settings.gate, server.port, node.count, settings.ssl, inner.client_context())
+    log.info("foxglove: the SDK server on %s:%d, for the front only", HOST, server.port)
     try:
+        port = front.start(ns.host, ns.port)
+        print(
+            f"foxglove: {settings.scheme}://{shown(ns.host)}:{port} ({describe(settings)}; "
+            f"robot {node.robot})",
+            flush=True,
+        )
+        node.subscribe_raw(node.key("**"), bridge.on_sample)
+        node.every(1.0 / ns.scene_rate, bridge.publish_scene, name="scene")
+        node.ready()
         node.run()
     finally:
+        front.stop()
         server.stop()
         bridge.close()
 
 
+def shown(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
+def describe(settings: FrontSettings) -> str:
+    gate = settings.gate
+    origins = sorted(gate.origins) + (["loopback"] if gate.loopback_origins else [])
+    token = "token required" if gate.token else "no token"
+    return f"{token}; origins {', '.join(origins)}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The front's settings first, so a refusal costs no Zenoh session; then the service."""
+    early = argparse.ArgumentParser(prog="python -m services.foxglove", add_help=False)
+    add_zenoh_args(early)
+    add_args(early)
+    ns, _ = early.parse_known_args(argv)  # service_main parses the same flags again, fully
+    try:
+        settings = front_settings(ns)
+    except StartRefused as exc:
+        print(f"foxglove: {exc}", file=sys.stderr, flush=True)
+        return 2
+    return service_main(
+        "foxglove",
+        functools.partial(start, settings=settings),
+        description=__doc__ or "",
+        add_args=add_args,
+        argv=argv,
+    )
+
+
 if __name__ == "__main__":
-    sys.exit(service_main("foxglove", start, description=__doc__ or "", add_args=add_args))
+    sys.exit(main())
