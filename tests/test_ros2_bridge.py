@@ -1,5 +1,6 @@
 """The ROS 2 bridge's wire format, checked against rosbags and the documented hashes, and
-both directions over a real Zenoh router with a raw session playing the ROS 2 side.
+both directions over the launcher's router (authenticated, access control on), with a raw
+session playing the ROS 2 side as the robot side's user.
 
 The hashes are RIHS01 of the Jazzy (and Humble: identical for these types)
 definitions, as rosbags computes them, and as ROS 2 itself reports them:
@@ -18,6 +19,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +33,11 @@ from services.ros2.legs import people
 from services.ros2.wire import Attachment, RosNode, RosTopic, WireError, from_cdr, to_cdr, typestore
 from telesocial.node import Node
 from telesocial.zenoh_config import ZenohArgs
+from tests.access_probe import RouterProcess, session
 from tests.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
+ROBOT = "rosbot"
 pytestmark = pytest.mark.timeout(90)
 HASHES = {
     TWIST: "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a",
@@ -134,11 +138,14 @@ def test_the_leg_detector_finds_people_between_their_legs() -> None:
     assert people(scan([])) == []  # a wall is no one
 
 
-def start_bridge(router: str) -> subprocess.Popen[str]:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
+def start_bridge(router: str, secrets: Path) -> subprocess.Popen[str]:
+    """The bridge, logged in as its own user (`ros2`) from the router's secrets."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TELESOCIAL_")}
+    env.update(PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
     return subprocess.Popen(
-        [sys.executable, "-m", "services.ros2", "--connect", router, "--robot", "testbot"]
-        + ["--domain", "0", "--clock", "wall", "--log-level", "WARNING"],
+        [sys.executable, "-m", "services.ros2", "--connect", router, "--robot", ROBOT]
+        + ["--domain", "0", "--clock", "wall", "--log-level", "WARNING"]
+        + ["--secrets", str(secrets)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -147,13 +154,38 @@ def start_bridge(router: str) -> subprocess.Popen[str]:
     )
 
 
-def test_both_directions_over_a_router(router: str) -> None:
-    proc = start_bridge(router)
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", f'["{router}"]')
-    ros = zenoh.open(config)  # the ROS 2 side, as rmw_zenoh would be
-    args = ZenohArgs(mode="client", connect=[router], robot="testbot", clock="wall")
+@pytest.fixture
+def acl_router(tmp_path: Path) -> Iterator[RouterProcess]:
+    """The launcher's router: authenticated, access control on, deny by default."""
+    router = RouterProcess(tmp_path / "secrets", ROBOT)
+    try:
+        yield router
+    finally:
+        router.stop()
+
+
+def _node(router: RouterProcess, user: str) -> Node:
+    args = ZenohArgs(
+        mode="client",
+        connect=[router.endpoint],
+        robot=ROBOT,
+        clock="wall",
+        secrets=router.secrets.dir,
+        user=user,
+    )
+    return Node(f"as-{user}", args, handle_signals=False, announce=False, open_timeout=5)
+
+
+def test_both_directions_under_the_router_s_access_control(acl_router: RouterProcess) -> None:
+    """The bridge as user `ros2`, the ROS side as a ROS base driver would log in (the
+    robot side, user `sim`), the limiter's commands from user `safety`, a monitor
+    reading: everything the bridge does passes the real ACL. And issue 35's first case:
+    a ROS Twist put on `/cmd_vel` by anyone but the bridge (the replay tool, a monitor,
+    the operator, the robot side itself) never reaches the ROS base, nor a LaserScan
+    put by anyone but the robot side the stack."""
+    router = acl_router
+    proc = start_bridge(router.endpoint, router.secrets.dir)
+    ros = session(router.endpoint, "sim", router.secrets.password_of("sim"))
     got: list[tuple[bytes, bytes | None]] = []
     try:
         sub = ros.declare_subscriber(
@@ -162,10 +194,10 @@ def test_both_directions_over_a_router(router: str) -> None:
                 (s.payload.to_bytes(), None if s.attachment is None else s.attachment.to_bytes())
             ),
         )
-        with Node("robot-side", args, handle_signals=False, announce=False, open_timeout=5) as node:
+        with _node(router, "safety") as node, _node(router, "monitor") as reader:
             seen: dict[str, object] = {}
-            node.subscribe("sensors/laser", lambda m: seen.setdefault("laser", m))
-            node.subscribe("base/odom", lambda m: seen.setdefault("odom", m))
+            reader.subscribe("sensors/laser", lambda m: seen.setdefault("laser", m))
+            reader.subscribe("base/odom", lambda m: seen.setdefault("odom", m))
 
             def tokens() -> set[str]:
                 replies = ros.liveliness().get("@ros2_lv/0/**", timeout=0.5)
@@ -188,6 +220,31 @@ def test_both_directions_over_a_router(router: str) -> None:
             first, last = Attachment.decode(got[0][1] or b""), Attachment.decode(attachment)
             assert last.sequence_number > first.sequence_number >= 1 and last.gid == first.gid
             assert abs(last.source_timestamp / 1e9 - time.time()) < 5
+            # Forged ROS commands (1.5 m/s) from every other user: none reaches the base.
+            forged = to_cdr(ros_twist(Twist(header=Header(), v=1.5, omega=0.0, source="x")), TWIST)
+            others = ("replay", "monitor", "operator", "visitor", "perception", "policy")
+            sessions = [session(router.endpoint, u, router.secrets.password_of(u)) for u in others]
+            try:
+                time.sleep(0.5)
+                before = len(got)
+                for _ in range(40):
+                    for s in sessions:
+                        s.put(KEYS[TWIST], forged)
+                time.sleep(1.0)
+                reached = [d for d, _a in got[before:] if d == forged]
+                print(
+                    f"\nforged ROS Twists from {len(others)} users: {len(reached)} of 240 reached"
+                )
+                assert reached == [], len(reached)
+                # A LaserScan from anyone but the robot side does not become sensors/laser.
+                seen.clear()
+                for _ in range(10):
+                    sessions[0].put(KEYS[LASER_SCAN], to_cdr(scan([(2.0, 0.0)]), LASER_SCAN))
+                time.sleep(1.0)
+                assert "laser" not in seen, seen
+            finally:
+                for s in sessions:
+                    s.close()
             # ROS -> stack: a LaserScan and an Odometry, with attachments as rmw_zenoh puts them.
             store = typestore()
             t = store.types
@@ -233,7 +290,7 @@ def test_both_directions_over_a_router(router: str) -> None:
                 0.4,
                 0.2,
             )
-            stats = node.query("node/ros2/stats", timeout=2)
+            stats = reader.query("node/ros2/stats", timeout=2)
             assert stats and stats[0].data["counters"].get("rejected_odom", 0) >= 1
         sub.undeclare()
     finally:

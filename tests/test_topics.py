@@ -185,6 +185,11 @@ def test_robot_prefix() -> None:
     for bad in ("", "a/b", "a*", "$x", "a?", "a#", " a", "a "):
         with pytest.raises(ValueError):
             t.validate_robot(bad)
+    # A ROS 2 domain's keys start with its id, its graph's with `@ros2_lv`.
+    for ros in ("0", "42", "@ros2_lv", "@x"):
+        with pytest.raises(ValueError, match="collides with ROS 2 keys"):
+            t.validate_robot(ros)
+    assert t.validate_robot("robot0") == "robot0"
 
 
 def test_default_robot_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -12,9 +12,14 @@ list` and `ros2 topic info` on the ROS side see it.
     --cmd-vel /cmd_vel --scan /scan --odom /odom    the ROS topic names
     --node-name telesocial_bridge
 
-It logs in as `ros2`, role `sim` (it is the robot side: it puts sensors/laser
-and base/odom and reads base/cmd_vel); the router grants that role the keys of
-one ROS domain (telesocial/access.py `ros2_keys`). Samples that do not parse
+It logs in as `ros2`, role `ros2` (telesocial/access.py): on the robot it reads
+base/cmd_vel and puts sensors/laser and base/odom; on one ROS domain it may put
+only `/cmd_vel` and read `/scan` and `/odom` (`ros2_grants`). A ROS base driver
+on the other side logs in with the robot side's role, `sim`, which may put
+`/scan` and `/odom` and read `/cmd_vel`; nobody else may put `/cmd_vel`, so no
+user but this bridge, forwarding the limiter's `base/cmd_vel`, drives a ROS
+base. The rules name the default topics: renamed ones (`--cmd-vel`) are not in
+them. Samples that do not parse
 (bad CDR, a short scan) are dropped and counted ("rejected_<topic>").
 A ROS message's header stamp becomes the header stamp, or the stack's clock
 when the driver left it at zero.
