@@ -7,10 +7,17 @@ Structs are strict: unknown fields are an error, numbers that must be finite are
 declared `Finite` (a bound of 1e12 rejects NaN and ±inf, and no physical
 quantity of a room-scale robot comes near it). Construction in Python does not
 validate; `schemas.codec.encode` does, so a bad value never reaches the wire.
+
+Every array, mapping, string and integer is bounded too (the `MAX_*` constants
+below; docs/DESIGN.md, "Message bounds", says why each value): a forged message
+with a million tracks is refused by the decoder, naming the field and the bound,
+and `schemas.codec` refuses, before parsing, any payload longer than a message
+at those bounds can be.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, ClassVar, Literal
 
 import msgspec
@@ -20,10 +27,49 @@ import msgspec
 Finite = Annotated[float, msgspec.Meta(ge=-1e12, le=1e12)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0, le=1e12)]
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
-Count = Annotated[int, msgspec.Meta(ge=0)]
+#: Integers stay within int64, which any JSON client can hold; the bound also keeps
+#: a counter from carrying megabytes of digits.
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+Count = Annotated[int, msgspec.Meta(ge=0, le=INT64_MAX)]
+Int = Annotated[int, msgspec.Meta(ge=INT64_MIN, le=INT64_MAX)]
+
+# -- bounds (characters, items, entries): docs/DESIGN.md "Message bounds" -------------
+#: A name, key, label or hash: the longest we make is a 64-hex-digit artifact hash or
+#: a `<host>:<pid>` instance; 256 leaves room for long host names and paths.
+MAX_NAME = 256
+#: Free text (an error, a note, a swap message): the policy service cuts its own
+#: messages at 4000 characters; a few paragraphs is all a person writes in a trial.
+MAX_TEXT = 4096
+#: People detections in one sensor frame: a crowded room holds ~30 people in a
+#: sensor's range, the simulated laser adds <= 6 furniture legs and ~0.2 false
+#: positives a frame, the tracker's benchmarks go to 100 people.
+MAX_DETECTIONS = 256
+#: Confirmed tracks at one instant: at most about one per detection.
+MAX_TRACKS = 256
+#: Numbers in an appearance descriptor: services/sim/appearance.py makes 8 by
+#: default, 64 at most (AppearanceConfig.dims).
+MAX_DESCRIPTOR = 64
+#: Simulated people: the scenarios place a group of <= 5 and <= 3 bystanders;
+#: the same room bound as detections, so a crowd study fits.
+MAX_PEOPLE = 256
+#: Static clutter in the simulated room: 0-6 furniture legs by default.
+MAX_CLUTTER = 64
+#: Limits one command went through / reasons one status gives: the limiter has
+#: about a dozen, each named once a tick.
+MAX_REASONS = 32
+#: Counters of the safety limiter: ~30 names (sources, rejections, one per limit).
+MAX_COUNTERS = 128
+#: Fields of a trial event's `data`: a trajectory tag has 6, the recorder's drop
+#: report 3 plus one per key that dropped.
+MAX_EVENT_DATA = 64
+#: PolicyInput's image: base64 of ceil(size^2 / 4) bytes at its largest size, 512 px
+#: (PaintConfig allows 8-512; the default is 64 px, 1,368 characters).
+MAX_IMAGE_SIZE = 512
+MAX_PIXELS = 4 * math.ceil(math.ceil(MAX_IMAGE_SIZE**2 / 4) / 3)
+
 #: Bounded strings keep a malformed message from carrying megabytes of text.
-Name = Annotated[str, msgspec.Meta(max_length=256)]
-Text = Annotated[str, msgspec.Meta(max_length=4096)]
+Name = Annotated[str, msgspec.Meta(max_length=MAX_NAME)]
+Text = Annotated[str, msgspec.Meta(max_length=MAX_TEXT)]
 
 
 class Message(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -47,7 +93,8 @@ class Header(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 #: An appearance descriptor: a detector's vector of how a person looks (a unit
 #: vector, e.g. a re-identification embedding); at most 64 numbers.
 Descriptor = Annotated[
-    list[Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]], msgspec.Meta(max_length=64)
+    list[Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]],
+    msgspec.Meta(max_length=MAX_DESCRIPTOR),
 ]
 
 
@@ -70,7 +117,7 @@ class Detections(Message):
 
     header: Header
     sensor: Literal["laser", "rgbd"]
-    detections: list[Detection] = []
+    detections: Annotated[list[Detection], msgspec.Meta(max_length=MAX_DETECTIONS)] = []
 
 
 class Odometry(Message):
@@ -98,7 +145,7 @@ class Twist(Message):
     source: Name
     policy: Name = ""
     artifact: Name = ""
-    limits: list[Name] = []
+    limits: Annotated[list[Name], msgspec.Meta(max_length=MAX_REASONS)] = []
     instance: Name = ""
     #: On base/cmd_vel: the header stamp of the command it passes on (the policy's is
     #: its tracks message's, which is the sensor frame's), None when there is none, so
@@ -174,7 +221,7 @@ class Tracks(Message):
     """Every confirmed track at one instant, in the robot frame."""
 
     header: Header
-    tracks: list[Track] = []
+    tracks: Annotated[list[Track], msgspec.Meta(max_length=MAX_TRACKS)] = []
     target_id: Count | None = None
 
 
@@ -202,10 +249,10 @@ class SafetyStatus(Message):
     header: Header
     state: Literal["idle", "ok", "limiting", "stopping", "stopped", "estop"]
     source: Name = ""
-    reasons: list[Name] = []
+    reasons: Annotated[list[Name], msgspec.Meta(max_length=MAX_REASONS)] = []
     estop_latched: bool = False
     nearest_person: NonNegative | None = None
-    counters: dict[Name, Count] = {}
+    counters: Annotated[dict[Name, Count], msgspec.Meta(max_length=MAX_COUNTERS)] = {}
 
 
 class EStop(Message):
@@ -217,7 +264,7 @@ class EStop(Message):
     origin: Name = ""
 
 
-Scalar = Text | int | Finite | bool
+Scalar = Text | Int | Finite | bool
 
 
 class TrialEvent(Message):
@@ -226,7 +273,7 @@ class TrialEvent(Message):
     header: Header
     kind: Name
     message: Text = ""
-    data: dict[Name, Scalar] = {}
+    data: Annotated[dict[Name, Scalar], msgspec.Meta(max_length=MAX_EVENT_DATA)] = {}
 
 
 class Feedback(Message):
@@ -250,13 +297,13 @@ class PolicyInput(Message):
 
     header: Header
     policy: Name
-    size: Annotated[int, msgspec.Meta(ge=1, le=512)]
+    size: Annotated[int, msgspec.Meta(ge=1, le=MAX_IMAGE_SIZE)]
     x_min: Finite
     x_max: Finite
     y_min: Finite
     y_max: Finite
     #: base64 of ceil(size² / 4) bytes; 512 px at most.
-    pixels: Annotated[str, msgspec.Meta(max_length=87384)]
+    pixels: Annotated[str, msgspec.Meta(max_length=MAX_PIXELS)]
     artifact: Name = ""
 
 
@@ -288,7 +335,7 @@ class SimTruth(Message):
     episode: Count = 0
     robot_v: Finite = 0.0
     robot_omega: Finite = 0.0
-    people: list[PersonTruth] = []
+    people: Annotated[list[PersonTruth], msgspec.Meta(max_length=MAX_PEOPLE)] = []
     target_id: Count | None = None
     goal: Pose | None = None
     wizard_action: Name = ""
@@ -297,7 +344,7 @@ class SimTruth(Message):
     #: recording can be drawn and replayed without the scenario's config.
     width: NonNegative = 10.0
     depth: NonNegative = 10.0
-    clutter: list[Pose] = []
+    clutter: Annotated[list[Pose], msgspec.Meta(max_length=MAX_CLUTTER)] = []
 
 
 #: Every wire type by its schema name, the name carried in the Zenoh encoding

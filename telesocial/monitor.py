@@ -132,6 +132,8 @@ class TopModel:
                     if "*" in key and not key.startswith("alive/")
                 },
                 "counters": self.nodes.get((name, instance), {}).get("counters", {}),
+                # Every message it refused (Node.stats), None until it answered its stats.
+                "rejected": self.nodes.get((name, instance), {}).get("rejected"),
                 "loops": self.nodes.get((name, instance), {}).get("loops", {}),
             }
             for instance, alive in sorted(instances.items())
@@ -176,6 +178,16 @@ def _duration(seconds: float | None) -> str:
     return f"{seconds // 3600:.0f}h{seconds % 3600 // 60:02.0f}m"
 
 
+def _count(value: int | None) -> str:
+    """A count for a column: "-" where a service has not said (no stats yet)."""
+    return "-" if value is None else str(value)
+
+
+def _service_header() -> str:
+    """The column names of the service lines, aligned with `render_top`'s rows."""
+    return f"  {'SERVICE':<11} {'STATE':<5} {'UP':>7}  {'PID':<9} {'REJ':>5}  WILDCARDS; LOOPS"
+
+
 def render_top(
     snapshot: dict[str, Any], color: bool = False, width: int = 80, height: int | None = None
 ) -> str:
@@ -186,10 +198,13 @@ def render_top(
     lines = [f"telesocial top — robot {snapshot['robot']}"]
     services = snapshot["services"]
     lines.append(
-        f"SERVICES ({sum(s['alive'] for s in services.values())} alive)    UP = its uptime"
+        f"SERVICES ({sum(s['alive'] for s in services.values())} alive)"
+        "    UP = its uptime; REJ = messages it refused"
     )
     if not services:
         lines.append("  (none seen yet)")
+    else:
+        lines.append(_service_header())
     for name, svc in services.items():
         for instance in svc["by_instance"]:
             one = svc["by_instance"][instance]
@@ -206,8 +221,10 @@ def render_top(
                 for key, sub in one.get("wildcards", {}).items()
             )
             pid = f"pid {one['pid']}" if one["pid"] else ""
+            rej = _count(one.get("rejected"))
             detail = "; ".join(x for x in (wild, loops) if x)  # drops first: they matter more
-            line = _cut(f"  {name:<11} {state} {up:>7}  {pid:<9} {detail}".rstrip(), width)
+            line = f"  {name:<11} {state} {up:>7}  {pid:<9} {rej:>5}  {detail}"
+            line = _cut(line.rstrip(), width)
             if svc["duplicate"] and one["alive"]:
                 flag = f"DUPLICATE ({len(svc['instances'])}: {instance})"
                 line = _cut(line, width - len(flag) - 2) + "  "

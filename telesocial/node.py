@@ -373,6 +373,8 @@ class Node:
 
     def stats(self) -> dict[str, Any]:
         """Everything this node counts, as answered on `<robot>/node/<service>/stats`."""
+        with self._counter_lock:  # a copy: handlers count on while we sum
+            counters = dict(self._counters)
         subs: dict[str, dict[str, int]] = {}
         for sub in self._subscriptions:
             name = relative(self.robot, sub.key) or sub.key
@@ -394,5 +396,14 @@ class Node:
                 relative(self.robot, q.key) or q.key: q.stats() for q in self._queryables
             },
             "loops": {loop.name: loop.stats() for loop in self._loops},
-            "counters": dict(self._counters),
+            "counters": counters,
+            "rejected": _rejected(subs, counters),
         }
+
+
+def _rejected(subs: dict[str, dict[str, int]], counters: dict[str, int]) -> int:
+    """Every message a node refused: what its subscriptions could not decode (bad
+    bytes, a value or an array beyond its bound, an oversized payload), and what a
+    service decoding raw samples counted itself as `rejected_<what>`."""
+    by_subs = sum(sub.get("rejected", 0) for sub in subs.values())
+    return by_subs + sum(n for name, n in counters.items() if name.startswith("rejected_"))
