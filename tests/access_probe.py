@@ -13,7 +13,9 @@ from pathlib import Path
 
 import zenoh
 
+from telesocial.node import Node
 from telesocial.secrets import Secrets
+from telesocial.zenoh_config import ZenohArgs
 from tests.helpers import free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,9 +28,12 @@ class RouterProcess:
     sessions of the router's own process.
     """
 
-    def __init__(self, secrets: Path, robot: str, compose: Path | None = None) -> None:
+    def __init__(
+        self, secrets: Path, robot: str, compose: Path | None = None, tls: bool = False
+    ) -> None:
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{'tls' if tls else 'tcp'}/127.0.0.1:{self.port}"
+        self.robot = robot
         self.secrets = Secrets(secrets)
         env = {k: v for k, v in os.environ.items() if not k.startswith("TELESOCIAL_")}
         self.log = secrets.parent / f"router-{self.port}.log"
@@ -76,3 +81,18 @@ def session(endpoint: str, user: str | None, password: str | None) -> zenoh.Sess
             "transport/auth/usrpwd", json.dumps({"user": user, "password": password})
         )
     return zenoh.open(config)
+
+
+def node_as(router: RouterProcess, user: str, open_timeout: float = 10) -> Node:
+    """A Node of ours logged in to `router` as `user` (its password from the secrets),
+    under the router's robot prefix, on the wall clock; no token, no signal handlers."""
+    args = ZenohArgs(
+        mode="client",
+        connect=[router.endpoint],
+        robot=router.robot,
+        clock="wall",
+        secrets=router.secrets.dir,
+        user=user,
+        password=router.secrets.password_of(user),
+    )
+    return Node(user, args, handle_signals=False, announce=False, open_timeout=open_timeout)

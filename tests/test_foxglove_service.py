@@ -61,8 +61,7 @@ from services.foxglove.gate import (
     front_settings,
 )
 from telesocial.node import Node
-from telesocial.zenoh_config import ZenohArgs
-from tests.access_probe import REPO, RouterProcess, session
+from tests.access_probe import REPO, RouterProcess, node_as, session
 from tests.helpers import wait_for
 
 ROBOT = "foxbot"
@@ -322,16 +321,7 @@ def track(tid: int, x: float, y: float, target: bool = False) -> Track:
 
 
 def as_user(router: RouterProcess, user: str) -> Node:
-    args = ZenohArgs(
-        mode="client",
-        connect=[router.endpoint],
-        robot=ROBOT,
-        clock="wall",
-        secrets=router.secrets.dir,
-        user=user,
-        password=router.secrets.password_of(user),
-    )
-    return Node(user, args, handle_signals=False, announce=False, open_timeout=10)
+    return node_as(router, user)
 
 
 def publisher(sim: Node, perception: Node) -> Callable[[], None]:

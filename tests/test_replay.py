@@ -62,9 +62,16 @@ class Sink:
 
 def test_select_by_pattern_and_what_is_left_out(tmp_path: Path) -> None:
     path = make_recording(tmp_path / "r.mcap")
-    every = select(path)
+    every = select(path, commands=True)
     assert every.robot == "rec" and every.topics == ("base/odom", "pilot/cmd_vel")
     assert every.skipped == {"recorder/drops": "not a table topic"}
+    # A command (the recorded teleop) only when asked for, and said why.
+    safe = select(path)
+    assert safe.topics == ("base/odom",)
+    assert safe.skipped["pilot/cmd_vel"] == "a command: --commands plays it"
+    assert select(path, ["pilot/*"], commands=True).topics == ("pilot/cmd_vel",)
+    with pytest.raises(ReplayError, match="nothing to replay"):
+        select(path, ["pilot/*"])
     assert every.first == 100.0 and every.last == pytest.approx(101.95)
     assert select(path, ["base/*"]).topics == ("base/odom",)
     assert select(path, exclude=["pilot/*"]).topics == ("base/odom",)
@@ -77,7 +84,9 @@ def test_select_by_pattern_and_what_is_left_out(tmp_path: Path) -> None:
 def test_pace_is_absolute_and_a_slow_put_does_not_shift_the_rest(tmp_path: Path) -> None:
     path = make_recording(tmp_path / "r.mcap", seconds=1.0, rate=50.0)
     sink = Sink(delay=0.004)  # two puts per 20 ms tick: 8 of its 20 ms are spent putting
-    player = Player(path, select(path, ["base/odom", "pilot/cmd_vel"]), sink, speed=1.0)
+    player = Player(
+        path, select(path, ["base/odom", "pilot/cmd_vel"], commands=True), sink, speed=1.0
+    )
     began = time.monotonic()
     status = player.run()
     took = time.monotonic() - began
@@ -150,7 +159,7 @@ def test_pause_resume_seek_and_speed_by_control(tmp_path: Path) -> None:
 def test_bad_records_are_skipped_and_counted(tmp_path: Path) -> None:
     path = make_recording(tmp_path / "r.mcap", seconds=0.5, rate=20.0, bad=3)
     sink = Sink()
-    status = Player(path, select(path), sink, speed=50.0).run()
+    status = Player(path, select(path, commands=True), sink, speed=50.0).run()
     assert status["sent"] == 20 and status["skipped"] == 3
     assert status["skipped_by_topic"] == {"base/odom": 3}
 

@@ -31,9 +31,7 @@ from schemas.messages import Detections, Header, Odometry, Twist
 from services.ros2.convert import LASER_SCAN, ODOMETRY, TWIST, ros_twist
 from services.ros2.legs import people
 from services.ros2.wire import Attachment, RosNode, RosTopic, WireError, from_cdr, to_cdr, typestore
-from telesocial.node import Node
-from telesocial.zenoh_config import ZenohArgs
-from tests.access_probe import RouterProcess, session
+from tests.access_probe import RouterProcess, node_as, session
 from tests.helpers import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,18 +162,6 @@ def acl_router(tmp_path: Path) -> Iterator[RouterProcess]:
         router.stop()
 
 
-def _node(router: RouterProcess, user: str) -> Node:
-    args = ZenohArgs(
-        mode="client",
-        connect=[router.endpoint],
-        robot=ROBOT,
-        clock="wall",
-        secrets=router.secrets.dir,
-        user=user,
-    )
-    return Node(f"as-{user}", args, handle_signals=False, announce=False, open_timeout=5)
-
-
 def test_both_directions_under_the_router_s_access_control(acl_router: RouterProcess) -> None:
     """The bridge as user `ros2`, the ROS side as a ROS base driver would log in (the
     robot side, user `sim`), the limiter's commands from user `safety`, a monitor
@@ -194,7 +180,7 @@ def test_both_directions_under_the_router_s_access_control(acl_router: RouterPro
                 (s.payload.to_bytes(), None if s.attachment is None else s.attachment.to_bytes())
             ),
         )
-        with _node(router, "safety") as node, _node(router, "monitor") as reader:
+        with node_as(router, "safety") as node, node_as(router, "monitor") as reader:
             seen: dict[str, object] = {}
             reader.subscribe("sensors/laser", lambda m: seen.setdefault("laser", m))
             reader.subscribe("base/odom", lambda m: seen.setdefault("odom", m))

@@ -11,10 +11,6 @@ credential is sent.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -22,44 +18,19 @@ import pytest
 import zenoh
 
 from telesocial.secrets import Secrets
-from tests.access_probe import REPO, interrupt
-from tests.helpers import free_port
+from tests.access_probe import RouterProcess
 
 ROBOT = "tlsclientbot"
 pytestmark = pytest.mark.timeout(120)
 
 
-class TlsRouter:
-    """`telesocial up --only ''` on a TLS loopback listener, with the certificate that
-    `names` (host names and addresses) are made for, unless the directory has one."""
-
-    def __init__(self, directory: Path, names: list[str] | None = None) -> None:
-        self.secrets = Secrets(directory)
-        self.secrets.ensure()
-        if names is not None:
-            self.secrets.ensure_tls(names)
-        self.endpoint = f"tls/127.0.0.1:{free_port()}"
-        self.log = directory.parent / f"{directory.name}-router.log"
-        self._log = self.log.open("w")
-        env = {k: v for k, v in os.environ.items() if not k.startswith("TELESOCIAL_")}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "telesocial.cli", "up", "--only", "", "--robot", ROBOT]
-            + ["--secrets", str(directory), "--router-listen", self.endpoint],
-            cwd=REPO,
-            env=env,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        deadline = time.monotonic() + 30
-        while "zenoh router listening" not in self.log.read_text():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"the router did not start: {self.log.read_text()}")
-            time.sleep(0.1)
-
-    def stop(self) -> None:
-        interrupt(self.proc, timeout=10)
-        self._log.close()
+def tls_router(directory: Path, names: list[str]) -> RouterProcess:
+    """The launcher's router on a TLS loopback listener, with a certificate made for
+    `names` (host names and addresses) beforehand, which `up` then keeps."""
+    secrets = Secrets(directory)
+    secrets.ensure()
+    secrets.ensure_tls(names)
+    return RouterProcess(directory, ROBOT, tls=True)
 
 
 def open_client(endpoint: str, ca: Path, user: str, password: str | None) -> zenoh.Session:
@@ -76,13 +47,13 @@ def open_client(endpoint: str, ca: Path, user: str, password: str | None) -> zen
 
 
 @pytest.fixture(scope="module")
-def routers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, TlsRouter]]:
+def routers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, RouterProcess]]:
     base = tmp_path_factory.mktemp("tls-client")
-    made: dict[str, TlsRouter] = {}
+    made: dict[str, RouterProcess] = {}
     try:
-        made["right"] = TlsRouter(base / "right", ["localhost", "127.0.0.1"])
+        made["right"] = tls_router(base / "right", ["localhost", "127.0.0.1"])
         # A certificate for another host only: dialling 127.0.0.1 must fail its name check.
-        made["wrong_name"] = TlsRouter(base / "wrong-name", ["robot.lab"])
+        made["wrong_name"] = tls_router(base / "wrong-name", ["robot.lab"])
         yield made
     finally:
         for router in made.values():
@@ -90,7 +61,7 @@ def routers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, TlsR
 
 
 def test_the_stack_s_ca_and_the_router_s_name_open_a_session(
-    routers: dict[str, TlsRouter],
+    routers: dict[str, RouterProcess],
 ) -> None:
     router = routers["right"]
     password = router.secrets.password_of("monitor")
@@ -100,7 +71,7 @@ def test_the_stack_s_ca_and_the_router_s_name_open_a_session(
 
 
 def test_a_router_certificate_from_another_ca_is_refused(
-    routers: dict[str, TlsRouter], tmp_path: Path
+    routers: dict[str, RouterProcess], tmp_path: Path
 ) -> None:
     router = routers["right"]
     other = Secrets(tmp_path / "other")
@@ -111,7 +82,7 @@ def test_a_router_certificate_from_another_ca_is_refused(
 
 
 def test_a_router_certificate_for_another_name_is_refused(
-    routers: dict[str, TlsRouter],
+    routers: dict[str, RouterProcess],
 ) -> None:
     router = routers["wrong_name"]
     password = router.secrets.password_of("monitor")
@@ -119,7 +90,7 @@ def test_a_router_certificate_for_another_name_is_refused(
         open_client(router.endpoint, router.secrets.ca_file, "monitor", password).close()
 
 
-def test_the_right_certificate_still_checks_the_password(routers: dict[str, TlsRouter]) -> None:
+def test_the_right_certificate_still_checks_the_password(routers: dict[str, RouterProcess]) -> None:
     router = routers["right"]
     with pytest.raises(zenoh.ZError):
         open_client(router.endpoint, router.secrets.ca_file, "monitor", "not-it").close()
