@@ -5,7 +5,9 @@ fixed time budget (`--minutes-per-trial`, the same for every trial), and is scor
 by its best validation MSE, the number early stopping keeps. The test episodes of
 the split are never loaded: the recipe found here is then trained and read on test
 once, by `telesocial train` / `table1` (`--train-config` and `--config` take the
-two files this writes).
+two files this writes). The first trial of a new study is the shipped recipe
+(`shipped_params`: the config defaults), marked in the table, so every search
+says what it gained over that recipe under the same budget.
 
 What is searched (optuna's TPE sampler, seeded):
 
@@ -76,6 +78,39 @@ def suggest(trial: Any, policy: str) -> tuple[dict[str, Any], dict[str, Any]]:
     return train, config
 
 
+def shipped_params(policy: str) -> dict[str, Any]:
+    """The shipped recipe (TrainConfig's and the policy config's defaults) as this
+    search's parameters: enqueued as the first trial, so the search scores the recipe
+    it must beat under the same budget as every other."""
+    from services.policy.registry import create
+    from services.policy.train_config import TrainConfig
+
+    config = create(policy).config  # type: ignore[attr-defined]
+    if policy == "gbr":
+        return {
+            "learning_rate": config.learning_rate,
+            "max_depth": config.max_depth,
+            "subsample": config.subsample,
+            "steps": config.steps,
+        }
+    train = TrainConfig()
+    params: dict[str, Any] = {
+        "lr": train.lr,
+        "lr_schedule": train.lr_schedule,
+        "patience": train.patience,
+        "standardise_outputs": train.standardise_outputs,
+        "weight_decay": train.weight_decay,
+    }
+    if policy in ("dbsoc", "conv"):
+        params["extent"] = config.image.x_max
+        params["size"] = config.image.size
+    if policy in ("dbsoc", "lstm"):
+        params["dropout"] = config.dropout
+        params["history"] = config.history
+        params["seq_len"] = train.seq_len
+    return params
+
+
 def run_study(
     policy: str,
     task: str,
@@ -142,6 +177,8 @@ def run_study(
         study_name=study_name,
         load_if_exists=storage is not None,
     )
+    if not study.trials:  # a new study (not one resumed from --storage) starts from it
+        study.enqueue_trial(shipped_params(policy), user_attrs={"shipped": True})
     study.optimize(objective, n_trials=trials)
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     best = study.best_trial
@@ -156,6 +193,7 @@ def run_study(
                 "number": t.number,
                 "val_mse": t.value,
                 "params": t.params,
+                "shipped": bool(t.user_attrs.get("shipped")),
                 **{k: t.user_attrs.get(k) for k in ("seconds", "stopped", "best_epoch")},
             }
             for t in done
@@ -188,8 +226,9 @@ def markdown(result: dict[str, Any], record: dict[str, str]) -> str:
     ]
     for t in sorted(result["trials"], key=lambda t: t["val_mse"]):
         cells = [_cell(t["params"].get(n, "")) for n in names]
+        number = f"{t['number']} (shipped)" if t.get("shipped") else str(t["number"])
         lines.append(
-            f"| {t['number']} | {t['val_mse']:.5f} | "
+            f"| {number} | {t['val_mse']:.5f} | "
             + " | ".join(cells)
             + f" | {t['seconds']} | {t['stopped']} |"
         )

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from evaluation.tune import run_study, tune_main
+from evaluation.tune import run_study, shipped_params, suggest, tune_main
 from services.policy.dataset import Split
 from services.policy.nets import RecurrentHead
 from services.policy.train_config import TrainConfig
@@ -50,6 +50,20 @@ def test_a_search_never_reads_the_test_episodes(
         "subsample",
         "steps",
     }
+    # The first trial is the shipped recipe, so the search states what it gained over it.
+    first = result["trials"][0]
+    assert first["shipped"] and first["params"] == shipped_params("gbr")
+    assert not any(t["shipped"] for t in result["trials"][1:])
+
+
+@pytest.mark.parametrize("policy", ["dbsoc", "lstm", "conv", "gbr"])
+def test_the_shipped_recipe_is_inside_the_search_space(policy: str) -> None:
+    """Each shipped value is one the search may pick: optuna would reject it otherwise."""
+    import optuna
+
+    trial = optuna.trial.FixedTrial(shipped_params(policy))
+    train, config = suggest(trial, policy)  # FixedTrial raises on a value out of its space
+    assert train.get("lr", 1e-3) == 1e-3 and config  # and the defaults come back out
 
 
 def test_the_command_writes_files_train_takes(group_mcap: Path, tmp_path: Path) -> None:
