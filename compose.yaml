@@ -117,8 +117,9 @@ services:
     ports: ["8080:8080"]
 
   # The robot live in the Foxglove app: every topic as a JSON channel and a top-down
-  # 3D scene, read-only (user foxglove, role monitor), on ws://127.0.0.1:8765. Loopback
-  # only (the protocol has no authentication): reach it over an SSH tunnel.
+  # 3D scene, read-only (user foxglove, role monitor), on ws://127.0.0.1:8765, behind
+  # an Origin check; reach it over an SSH tunnel, or open it with --host 0.0.0.0 --tls
+  # --token (refused off loopback without both: README, "Foxglove").
   foxglove:
     <<: *service
     command: ["python", "-m", "services.foxglove"]
