@@ -359,7 +359,8 @@ class Secrets:
     def ensure(self) -> bool:
         """Make users.json with the DEFAULT_USERS if there is none, or add those of them
         it lacks (a directory made before a service was added: the console); True if
-        anything was written. Existing users, their roles and passwords stay as they are.
+        anything was written. Existing users, their roles and passwords stay as they are,
+        but for MOVED_USERS (given their own roles, passwords kept).
         """
         if self.none:
             raise SecretsError("authentication needs a secrets directory, not --secrets none")

@@ -279,3 +279,23 @@ def test_a_server_certificate_is_signed_by_the_stacks_ca(tmp_path: Path) -> None
     mine = x509.load_pem_x509_certificate(cert.read_bytes())
     mine.verify_directly_issued_by(ca)
     assert store.ensure_server_cert("console", ["other"]) == (cert, key)
+
+
+def test_an_older_directory_s_bridge_and_replay_users_lose_the_robot_s_role(
+    tmp_path: Path,
+) -> None:
+    """Made before they had roles of their own (role sim): moved, passwords kept."""
+    store = Secrets(tmp_path / "s")
+    store.ensure()
+    for name in ("ros2", "replay"):
+        store.remove(name)
+        store.add(name, "sim")
+    before = store.users()
+    assert store.ensure()
+    after = store.users()
+    for name in ("ros2", "replay"):
+        assert after[name].role == name and after[name].password == before[name].password
+    assert {n: u for n, u in after.items() if n not in ("ros2", "replay")} == {
+        n: u for n, u in before.items() if n not in ("ros2", "replay")
+    }
+    assert not store.ensure()
