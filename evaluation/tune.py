@@ -24,7 +24,7 @@ telesocial tune --policy dbsoc --task group --data data/tracker/group.mcap \\
 ```
 
 It writes `trials.json` (every trial: parameters, validation MSE, seconds, why it
-stopped), `best-train-config.json` and `best-policy-config.json`, and `README.md`
+stopped), `best-train-config.yaml` and `best-policy-config.yaml`, and `README.md`
 with the table. `--storage sqlite:///PATH` keeps the study, so that a search
 interrupted or extended goes on where it was (`--study NAME`).
 """
@@ -42,6 +42,8 @@ from telesocial.config import ConfigError
 
 POLICIES: tuple[str, ...] = ("dbsoc", "lstm", "conv", "gbr")
 EXTENTS: tuple[float, ...] = (3.0, 4.0, 6.0)
+#: The best recipe's two files, as `telesocial train --train-config` and `--config` take them.
+TRAIN_FILE, POLICY_FILE = "best-train-config.yaml", "best-policy-config.yaml"
 
 
 def suggest(trial: Any, policy: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -219,7 +221,8 @@ def markdown(result: dict[str, Any], record: dict[str, str]) -> str:
         "",
         f"{len(result['trials'])} trials of {result['minutes_per_trial']:g} min each, split "
         f"seed {result['seed']}; the test episodes were not read. Best: trial "
-        f"{result['best']['number']}, validation MSE {result['best']['val_mse']:.5f}.",
+        f"{result['best']['number']}, validation MSE {result['best']['val_mse']:.5f}: "
+        f"`{TRAIN_FILE}` and `{POLICY_FILE}` hold it (`train --train-config`, `--config`).",
         "",
         "| trial | val MSE | " + " | ".join(names) + " | s | stopped |",
         "|---" * (len(names) + 4) + "|",
@@ -233,6 +236,16 @@ def markdown(result: dict[str, Any], record: dict[str, str]) -> str:
             + f" | {t['seconds']} | {t['stopped']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def config_yaml(config: dict[str, Any], record: dict[str, str], trial: int) -> str:
+    """A best-recipe file as `train --train-config` / `--config` read it: YAML, with how it
+    was made in comments (a config file takes no keys but its own)."""
+    import yaml
+
+    head = [f"# the best recipe of `telesocial tune`, trial {trial} (validation only)"]
+    head += [f"# {key}: {record[key]}" for key in ("command", "revision", "date") if key in record]
+    return "\n".join(head) + "\n" + yaml.safe_dump(config, sort_keys=True)
 
 
 def _cell(value: Any) -> str:
@@ -265,8 +278,8 @@ def tune_main(ns: argparse.Namespace) -> int:
     ns.out.mkdir(parents=True, exist_ok=True)
     (ns.out / "trials.json").write_text(json.dumps({**record, **result}, indent=1) + "\n")
     best = result["best"]
-    (ns.out / "best-train-config.json").write_text(json.dumps(best["train_config"]) + "\n")
-    (ns.out / "best-policy-config.json").write_text(json.dumps(best["policy_config"]) + "\n")
+    for name, part in ((TRAIN_FILE, "train_config"), (POLICY_FILE, "policy_config")):
+        (ns.out / name).write_text(config_yaml(best[part], record, best["number"]))
     (ns.out / "README.md").write_text(markdown(result, record))
     print(
         f"tune {ns.policy}/{ns.task}: best validation MSE {best['val_mse']:.5f} "

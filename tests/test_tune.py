@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from evaluation.tune import run_study, shipped_params, suggest, tune_main
 from services.policy.dataset import Split
@@ -82,8 +83,9 @@ def test_the_command_writes_files_train_takes(group_mcap: Path, tmp_path: Path) 
         command_line="t",
     )
     assert tune_main(ns) == 0
-    train_config = json.loads((out / "best-train-config.json").read_text())
-    policy_config = json.loads((out / "best-policy-config.json").read_text())
+    train_config = yaml.safe_load((out / "best-train-config.yaml").read_text())
+    policy_config = yaml.safe_load((out / "best-policy-config.yaml").read_text())
+    assert "\n# command: t\n# revision: " in (out / "best-train-config.yaml").read_text()
     from services.policy.registry import create
     from telesocial.config import from_dict, to_dict
 
