@@ -46,3 +46,26 @@ def test_a_recurrent_fit_says_why_it_stopped(demo: Path) -> None:
         log=lines.append,
     )
     assert any("stopped after epoch 1: the time cap" in line for line in lines), lines
+
+
+def test_the_time_cap_stops_before_an_epoch_that_would_pass_it() -> None:
+    """Each epoch takes 0.5 s (a sleep); the cap is 1.4 s. After epoch 2 (1.0 s) the next
+    would end at 1.5 s, past the cap: it stops there, where a check after the epoch would
+    have run a third and ended 0.1 s over the cap."""
+    import numpy as np
+    import torch
+
+    from services.policy.training import _run_epochs
+
+    torch.manual_seed(0)
+    net = torch.nn.Linear(2, 2)
+    x, y = torch.zeros(1, 2), torch.zeros(1, 2)
+
+    def batches(_rng: np.random.Generator) -> list:
+        time.sleep(0.5)
+        return [(x, y, torch.ones(1, dtype=torch.bool))]
+
+    settings = TrainConfig(epochs=10, patience=10, max_minutes=1.4 / 60)
+    falling = iter(float(v) for v in range(10, 0, -1))
+    fit = _run_epochs(net, batches, net, lambda: next(falling), settings, lambda _l: None, "t")
+    assert fit["epochs"] == 2 and fit["stopped"].startswith("the time cap"), fit

@@ -195,7 +195,10 @@ def _run_epochs(
         if stop:
             stop_reason = f"early stop: no better validation MSE for {settings.patience} epochs"
             break
-        if settings.max_minutes and elapsed >= settings.max_minutes * 60:
+        # Stop before an epoch that would end past the cap, not after it: the last
+        # epoch's wall time (training and validation) is the estimate of the next one.
+        last_epoch = time.perf_counter() - t0
+        if settings.max_minutes and elapsed + last_epoch > settings.max_minutes * 60:
             stop_reason = f"the time cap of {settings.max_minutes:g} min (--max-minutes)"
             break
     # Why it ended, on screen: a cap cutting training short must not hide in the manifest.
