@@ -183,7 +183,7 @@ def replay_main(ns: argparse.Namespace) -> int:
                 end=ns.end,
             )
         except ReplayError as exc:
-            print(f"telesocial replay: {exc}", file=sys.stderr)
+            _say(str(exc))
             return 1
         if not ns.quiet:
             for name, why in selection.skipped.items():

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import signal
 import socket
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -54,3 +56,13 @@ def collect_short_episodes(
     config = with_overrides(SimConfig(), {"world": {"duration": {task: episode_seconds}}})
     collect(task, steps, seed, path, config=config, progress=False)  # type: ignore[arg-type]
     return path
+
+
+def terminate(proc: subprocess.Popen, timeout: float = 15.0) -> None:
+    """SIGTERM to a process we started, SIGKILL if it has not exited within `timeout`."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

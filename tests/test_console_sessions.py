@@ -15,7 +15,6 @@ from __future__ import annotations
 import http.client
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -32,7 +31,7 @@ from websockets.sync.client import ClientConnection, connect
 from services.console.auth import COOKIE
 from telesocial.secrets import Secrets
 from tests.access_probe import REPO, RouterProcess
-from tests.helpers import LOADED, free_port, wait_for
+from tests.helpers import LOADED, free_port, terminate, wait_for
 
 pytestmark = pytest.mark.timeout(120)
 ROBOT = "sessionbot"
@@ -72,12 +71,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
         assert wait_for(lambda: _serving(port), timeout=30), log.read_text()
         yield Console(port, Secrets(folder / "secrets"), log)
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        terminate(proc)
         out.close()
         router.stop()
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import ssl
 import subprocess
@@ -20,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from tests.access_probe import REPO, RouterProcess
-from tests.helpers import free_port, wait_for
+from tests.helpers import free_port, terminate, wait_for
 
 ROBOT = "tlsbot"
 
@@ -52,12 +51,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
         assert wait_for(serving, timeout=30), (secrets.parent / "console.log").read_text()
         yield f"https://127.0.0.1:{port}", secrets
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        terminate(proc)
         log.close()
         router.stop()
 
