@@ -11,6 +11,9 @@ DAgger needs) and its goal pose is in the truth that the metrics read.
 
 Who drives a tick:
 - `expert`: the pilot, always (a row of the trial like any other);
+- `expert:noise=…,delay=…` and `random` (evaluation/degraded.py): the pilot's
+  command made worse on purpose, or a random walk, driving as a policy does
+  (known-bad drivers, to check that the metrics rank them below the expert);
 - a policy, unless a `Correction` hands the tick to the expert:
   `Mixing(beta)` (DAgger: the expert drives each 2 s segment with probability
   β) or `Takeover` (the paper's pilot correcting: the expert takes over when
@@ -35,14 +38,14 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.degraded import EXPERT as EXPERT  # re-exported: the expert driver's name
+from evaluation.degraded import DegradedPilot, is_expert_driven, parse_degraded
 from evaluation.lockstep import LockstepRunner, Sensed, make_perception
 from evaluation.social_metrics import Tick, episode_metrics
 from schemas.mcap_io import McapWriter
 from schemas.messages import SimTruth, Twist
 from services.sim.expert.takeover import Takeover, TakeoverJudge
 from services.sim.state import Task
-
-EXPERT = "expert"
 
 
 @dataclass(frozen=True)
@@ -265,7 +268,9 @@ def iter_job(job: Job) -> Iterator[EpisodeResult]:
 
     torch.set_num_threads(job.threads)
     actor = None
-    if job.driver != EXPERT:
+    degradation = parse_degraded(job.driver)
+    degraded: list[DegradedPilot | None] = [None] * job.batch
+    if not is_expert_driven(job.driver):
         from services.policy.batch import batch_actor
         from services.policy.catalog import load_policy, parse_spec
 
@@ -291,16 +296,24 @@ def iter_job(job: Job) -> Iterator[EpisodeResult]:
                 slots[i] = (sim, writer)
                 if actor is not None:
                     actor.reset(i)
+                if degradation is not None:
+                    degraded[i] = DegradedPilot(degradation, sim.dt, key.seed, key.episode)
         active = [i for i, s in enumerate(slots) if s is not None]
         sensed = [slots[i][0].sense() for i in active]  # type: ignore[index]
-        if actor is None:
-            actions: list[tuple[float, float] | None] = [None] * len(active)
+        if degradation is not None:
+            actions: list[tuple[float, float] | None] = [
+                degraded[i].command(s.pilot.v, s.pilot.omega)  # type: ignore[union-attr]
+                for i, s in zip(active, sensed, strict=True)
+            ]
+        elif actor is None:
+            actions = [None] * len(active)
         else:
             out = actor.act(active, [s.tracks for s in sensed])
             actions = [(float(v), float(w)) for v, w in out]
         for i, action in zip(active, actions, strict=True):
             sim, writer = slots[i]  # type: ignore[misc]
-            sim.apply(action, actor.name if actor else "", actor.artifact if actor else "")
+            name = actor.name if actor else job.label if degradation else ""
+            sim.apply(action, name, actor.artifact if actor else "")
             if sim.done:
                 result = sim.finish()
                 if writer is not None:

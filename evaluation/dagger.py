@@ -16,12 +16,21 @@ Round 0 is the behaviour-cloned artifact as given. Round r ≥ 1:
      threshold (too far, target lost, facing away, too close) and hands back
      once recovered (evaluation/closed_loop.py's `Takeover`); only those
      takeover ticks carry labels, as when the paper's pilot corrected the robot;
+   - `control` mode: no rollouts and no new data. The round retrains on the
+     demonstrations alone with the same settings (epochs, `--max-minutes`,
+     warm start), so that a gain of the other modes over it can be credited to
+     the data they add rather than to the extra training. With warm start and
+     the minute cap binding (as in the shipped runs), it spends the same time,
+     and so about the same gradient steps, as a correcting round;
 2. **aggregate**: the demonstrations (`--data`) and every round's rollouts so far;
 3. **retrain** with `telesocial train`'s own code (`train_policy`, the same
    TrainConfig) into `round<r>/artifact`: from scratch, or with `--warm-start`
    on from the previous round's weights (GBR always fits anew);
 4. **evaluate** it with `telesocial trial` on held-out episodes (`--eval-seed`,
-   the same episodes every round; refused if it is a training or rollout seed).
+   the same episodes every round). The evaluation chooses the round, so it must
+   be a validation seed, and the rollouts must be training seeds
+   (evaluation/seed_sets.py); the chosen round is then read on test seeds by
+   `trial --headline`.
 
 The rollouts are recordings like any other: expert labels on `pilot/cmd_vel`,
 `trial/event` episodes, the seed in the metadata. `telesocial train` reads them
@@ -51,11 +60,12 @@ from evaluation.closed_loop import (
     episode_file,
     run_jobs,
 )
+from evaluation.seed_sets import SeedSetError, require
 from evaluation.trial import HEADLINE, TrialError, bootstrap_ci, format_stats, run_trial
 from services.sim.state import TASKS
 from telesocial.provenance import command_line, made, markdown_block, source_revision
 
-MODES = ("dagger", "intervention")
+MODES = ("dagger", "intervention", "control")
 #: The metrics the learning curve draws, per task.
 CURVE: dict[str, tuple[str, ...]] = {
     "group": ("social_score", "goal_distance_m", "facing_error_deg"),
@@ -67,6 +77,14 @@ CURVE: dict[str, tuple[str, ...]] = {
 def beta(round_: int, beta0: float = 0.5) -> float:
     """DAgger's β for round `round_` ≥ 1: β₀ halved each round."""
     return beta0 * 0.5 ** (round_ - 1)
+
+
+def _training_of(result: Any) -> dict[str, Any]:
+    """What a round's training spent (the control matches it): epochs, seconds, why it
+    stopped, from the manifest `train_policy` wrote."""
+    training = result.manifest.get("training", {})
+    keys = ("epochs", "gradient_steps", "best_epoch", "seconds", "stopped")
+    return {k: training.get(k) for k in keys}
 
 
 def _rollout_summary(results: list[EpisodeResult], dt: float = 0.1) -> dict[str, Any]:
@@ -119,6 +137,15 @@ def dagger(
     rollout_seeds = [rollout_seed + r for r in range(rounds)]
     if eval_seed in rollout_seeds:
         raise TrialError(f"--eval-seed {eval_seed} is a rollout seed ({rollout_seeds})")
+    # The evaluation chooses rounds, so it is a validation seed; the rollouts are data,
+    # so they are training seeds (evaluation/seed_sets.py). A test seed here would
+    # choose on the episodes the reported table reads.
+    try:
+        require(eval_seed, ("validation",), "dagger's --eval-seed (it chooses the round)")
+        for seed in rollout_seeds:
+            require(seed, ("training",), "dagger's rollouts (they become training data)")
+    except SeedSetError as exc:
+        raise TrialError(str(exc)) from None
     parsed = parse_spec(spec)
     try:
         base = resolve_artifact(parsed, model_dir, task)
@@ -168,6 +195,35 @@ def dagger(
     current = base
     for r in range(1, rounds + 1):
         seed = rollout_seeds[r - 1]
+        if mode == "control":
+            log(f"dagger round {r}: control, retraining on the {len(files)} demonstration files")
+            artifact = out / f"round{r}" / "artifact"
+            trained = train_policy(
+                parsed.name,
+                task,
+                files,
+                artifact,
+                settings=TrainConfig(
+                    seed=train_seed, epochs=epochs, max_minutes=max_minutes, warm_start=warm_start
+                ),
+                config=manifest.get("config"),
+                log=log,
+                command=command,
+                init=load_artifact(current) if warm_start else None,  # type: ignore[arg-type]
+            )
+            current = artifact
+            history.append(
+                {
+                    "round": r,
+                    "artifact": str(artifact),
+                    "beta": None,
+                    "rollout_seed": None,
+                    "rollouts": None,
+                    "training": _training_of(trained),
+                    "eval": evaluate(r, artifact),
+                }
+            )
+            continue
         rollout_dir = out / f"round{r}" / "rollouts"
         correction = Mixing(beta(r, beta0)) if mode == "dagger" else Takeover()
         job = Job(
@@ -200,7 +256,7 @@ def dagger(
             f"{len(files)} files"
         )
         artifact = out / f"round{r}" / "artifact"
-        train_policy(
+        trained = train_policy(
             parsed.name,
             task,
             files,
@@ -221,6 +277,7 @@ def dagger(
                 "beta": beta(r, beta0) if mode == "dagger" else None,
                 "rollout_seed": seed,
                 "rollouts": rollouts,
+                "training": _training_of(trained),
                 "eval": evaluate(r, artifact),
             }
         )
@@ -231,6 +288,7 @@ def dagger(
         "rounds": rounds,
         "episodes_per_round": episodes_per_round,
         "eval_seed": eval_seed,
+        "eval_seed_set": "validation",  # required above: the evaluation chooses the round
         "eval_episodes": eval_episodes,
         "rollout_seeds": rollout_seeds,
         "beta0": beta0 if mode == "dagger" else None,
@@ -254,15 +312,29 @@ def markdown(task: str, document: dict[str, Any], record: dict[str, str]) -> str
         "",
         markdown_block(record).rstrip(),
         "",
-        f"Each round: {info['episodes_per_round']} rollouts (seeds {info['rollout_seeds']}), "
-        f"then retraining on the demonstrations and every rollout so far; evaluated on "
-        f"{info['eval_episodes']} held-out episodes of seed {info['eval_seed']} (mean and 95 % "
-        "bootstrap CI).",
+        (
+            "Each round: no rollouts, retraining on the demonstrations alone with the "
+            "same settings (the control: extra training, no new data)"
+            if info["mode"] == "control"
+            else f"Each round: {info['episodes_per_round']} rollouts (seeds "
+            f"{info['rollout_seeds']}), then retraining on the demonstrations and every "
+            "rollout so far"
+        )
+        + f"; evaluated on {info['eval_episodes']} held-out episodes of seed "
+        f"{info['eval_seed']} (mean and 95 % bootstrap CI).",
+        "",
+        f"**Seed set: validation** (seed {info['eval_seed']}): this curve chooses the round; "
+        "the chosen model's figures are read on test seeds (5000-8999) by `trial --headline`.",
         "",
     ]
     rounds = document["rounds"]
     lines += ["| metric | " + " | ".join(f"round {h['round']}" for h in rounds) + " |"]
     lines += ["|---" * (len(rounds) + 1) + "|"]
+    lines.append(
+        "| gradient steps | "
+        + " | ".join(str((h.get("training") or {}).get("gradient_steps") or "—") for h in rounds)
+        + " |"
+    )
     lines.append(
         "| labelled ticks added | "
         + " | ".join("—" if h["rollouts"] is None else str(h["rollouts"]["labels"]) for h in rounds)
@@ -326,7 +398,9 @@ def add_dagger_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=MODES, default="dagger")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--eval-episodes", type=int, default=24, help="held-out episodes (24)")
-    parser.add_argument("--eval-seed", type=int, default=100, help="held-out seed (100)")
+    parser.add_argument(
+        "--eval-seed", type=int, default=100, help="validation seed that chooses the round (100)"
+    )
     parser.add_argument("--rollout-seed", type=int, default=1000, help="round r uses this + r - 1")
     parser.add_argument("--beta", type=float, default=0.5, help="β of round 1 (dagger mode)")
     parser.add_argument("--model-dir", default="models")

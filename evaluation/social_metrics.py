@@ -68,6 +68,7 @@ from services.sim.truth_view import (
     in_camera,
     target_of,
 )
+from telesocial.robot import RobotLimits
 
 INTIMATE_GAP = 0.45
 PERSONAL_GAP = 1.2
@@ -78,6 +79,10 @@ SETTLE_HOLD_S = 1.0
 SETTLED_AFTER_S = 10.0
 STALL_V, STALL_OMEGA, STALL_GOAL = 0.02, 0.02, 0.5
 FOLLOW_BAND = (1.0, 2.0)
+# social_score's scales: the base's angular acceleration limit (no smooth driver turns
+# harder for long), and a settle time that counts as never settling.
+ALPHA_SCALE = RobotLimits().alpha
+SETTLE_SCALE_S = 20.0
 FOLLOW_LOST = 3.0
 PAIR_MOVING = 0.2
 
@@ -317,10 +322,19 @@ def social_score(task: str, m: dict[str, float]) -> float:
 
     10, less: 4 for any contact; 3 × the share of time in someone's intimate zone;
     1 × the share near non-targets; 1 × (1 − the target's share in the camera);
-    1 × min(1, mean |Δω|/dt / 1 rad/s²) for jerky turning; and the task's error —
-    group 2 × min(1, settled goal distance / 2 m), follow 2 × lost share +
-    1 × (1 − in-band share), approach 3 if the goal was not reached and 1 for
-    passing between the confederates. Clipped to [1, 10]. A formula, not a person.
+    2 × min(1, mean |Δω|/dt / 2.5 rad/s²) for jerky turning (2.5 rad/s² is the
+    base's own angular acceleration limit); 1 × the share of time stalled while the
+    goal is away; and the task's error — group 3 × min(1, settled goal distance /
+    2 m) + 1 × min(1, settle time / 20 s), follow 2 × lost share + 1 × (1 − in-band
+    share), approach 3 if the goal was not reached and 1 for passing between the
+    confederates. Clipped to [1, 10]. A formula, not a person.
+
+    Checked against known degradations (tests/test_social_score_ranking.py): it
+    ranks the expert above the expert with command noise and above the expert
+    delayed, more noise or delay lower, a random walk last, and the hard-coded
+    controller below the expert on group. Why each term is what it is (the 2.5
+    rad/s² scale, the stalled term, group's weights) is in
+    docs/SOCIAL_SCORE.md, with the measurements that chose them.
     """
     seconds = m.get("seconds") or math.nan
 
@@ -337,9 +351,11 @@ def social_score(task: str, m: dict[str, float]) -> float:
     score -= 3.0 * share("intimate_s")
     score -= 1.0 * share("nontarget_personal_s")
     score -= 1.0 * (1.0 - value("target_in_camera", 0.0))
-    score -= 1.0 * min(1.0, value("alpha_mean") / 1.0)
+    score -= 2.0 * min(1.0, value("alpha_mean") / ALPHA_SCALE)
+    score -= 1.0 * share("stalled_s")
     if task == "group":
-        score -= 2.0 * min(1.0, value("goal_distance_settled_m", 2.0) / 2.0)
+        score -= 3.0 * min(1.0, value("goal_distance_settled_m", 2.0) / 2.0)
+        score -= 1.0 * min(1.0, value("settle_time_s", SETTLE_SCALE_S) / SETTLE_SCALE_S)
     elif task == "follow":
         score -= 2.0 * value("lost", 1.0) + 1.0 * (1.0 - value("in_band", 0.0))
     elif task == "approach":

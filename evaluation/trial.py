@@ -9,6 +9,14 @@ collections it was trained on; a trial seed among theirs would judge it on
 episodes it learned from, so it is refused (`--allow-training-seeds` runs it and
 flags every row of that policy).
 
+Every seed belongs to one of three sets (evaluation/seed_sets.py): training,
+validation (every choice) and test (the reported table, read once). The summary
+says which. A seed of the training set is refused like a policy's own training
+seed. `--headline` refuses anything but a test seed, and every read of a test
+seed is appended to the ledger (`--ledger`, default
+results/test-seed-reads.jsonl); a seed read before for the same task is named
+in the summary with its earlier reads, so a second look shows in the result.
+
 Writes to `--out`:
 - `episodes.jsonl`: one line per (driver, episode) with every metric
   (evaluation/social_metrics.py);
@@ -35,13 +43,14 @@ from typing import Any
 import numpy as np
 
 from evaluation.closed_loop import (
-    EXPERT,
     EpisodeKey,
     EpisodeResult,
     Job,
     default_workers,
     run_jobs,
 )
+from evaluation.degraded import is_expert_driven, parse_degraded
+from evaluation.seed_sets import DEFAULT_LEDGER, SeedSetError, TestLedger, seed_set
 from services.sim.state import TASKS
 from telesocial.errors import TelesocialError
 from telesocial.provenance import command_line, made, markdown_block, source_revision
@@ -146,7 +155,7 @@ def check_seeds(
 
     clashes: dict[str, list[int]] = {}
     for spec in specs:
-        if spec == EXPERT:
+        if is_expert_driven(spec):
             continue
         try:
             path = resolve_artifact(parse_spec(spec), model_dir, task)
@@ -210,6 +219,8 @@ def markdown(
         "bootstrap CI over episodes. `social_score` is a formula over the metrics "
         "(evaluation/social_metrics.py), not a human rating.",
         "",
+        seed_set_line(info),
+        "",
     ]
     drivers = list(summary)
     head = "| metric | " + " | ".join(drivers) + " |"
@@ -230,6 +241,27 @@ def markdown(
             f"**Training seed**: {', '.join(flagged)} were trained on seed {info['seed']}.",
         ]
     return "\n".join(lines) + "\n"
+
+
+def seed_set_line(info: dict[str, Any]) -> str:
+    """What the seed's set makes of this table (evaluation/seed_sets.py)."""
+    which = info.get("seed_set", seed_set(info["seed"]))
+    if which == "test":
+        earlier = info.get("earlier_test_reads", [])
+        if not earlier:
+            return f"**Seed set: test**, read for the first time for {info['task']}."
+        dates = ", ".join(f"{r['when']} ({r['tool']}, {r['out']})" for r in earlier)
+        return (
+            f"**Seed set: test, read {len(earlier)} time(s) before** for {info['task']}: "
+            f"{dates}. A table chosen after an earlier read of these episodes is not a "
+            "test result."
+        )
+    if which == "validation":
+        return (
+            "**Seed set: validation.** Choices (rounds, models, gains) are made on these "
+            "episodes, so this is not a headline result: run test seeds (5000-8999) for one."
+        )
+    return "**Seed set: training.** These episodes are of the set demonstrations come from."
 
 
 def boxplots(task: str, results: Sequence[EpisodeResult], path: Path) -> None:
@@ -272,6 +304,8 @@ def run_trial(
     allow_training_seeds: bool = False,
     command: str = "",
     progress: bool = True,
+    headline: bool = False,
+    ledger: Path | None = DEFAULT_LEDGER,
 ) -> dict[str, Any]:
     """Run the trial and write its files; returns the summary JSON's content."""
     if task not in TASKS:
@@ -280,7 +314,27 @@ def run_trial(
         raise TrialError("--episodes must be at least 1")
     if len(set(specs)) != len(specs) or not specs:
         raise TrialError(f"--policies must name each driver once: {list(specs)}")
+    try:
+        which = seed_set(seed)
+    except SeedSetError as exc:
+        raise TrialError(str(exc)) from None
+    if headline and which != "test":
+        raise TrialError(
+            f"--headline takes a test seed (5000-8999); {seed} is a {which} seed, where "
+            "choices are made"
+        )
+    for spec in specs:
+        try:
+            parse_degraded(spec)
+        except ValueError as exc:
+            raise TrialError(str(exc)) from None
     flagged = check_seeds(specs, seed, model_dir, task, allow_training_seeds)
+    if which == "training" and not allow_training_seeds:
+        raise TrialError(
+            f"--seed {seed} is in the training set (0-99, 1000-1999), which demonstrations "
+            "and correction rollouts come from: judge on a validation or test seed, or pass "
+            "--allow-training-seeds to run it flagged"
+        )
     labels = driver_labels(specs)
     out.mkdir(parents=True, exist_ok=True)
     keys = tuple(EpisodeKey(seed, e) for e in range(episodes))
@@ -338,7 +392,14 @@ def run_trial(
         "wall_seconds": round(wall, 1),
         "episodes_per_second": round(len(results) / wall, 3) if wall > 0 else None,
         "max_steps": max_steps,
+        "seed_set": which,
+        "headline": headline,
     }
+    if which == "test" and ledger is not None:
+        _, earlier = TestLedger(ledger).record(
+            seed, tool="trial", task=task, what=list(specs), revision=revision, out=str(out)
+        )
+        info["earlier_test_reads"] = [r.as_dict() for r in earlier]
     record_ = made(command or command_line())
     document = record_ | {"trial": info, "drivers": summary}
     (out / "summary.json").write_text(json.dumps(document, indent=1, sort_keys=True) + "\n")
@@ -357,7 +418,10 @@ def add_trial_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--episodes", type=int, default=12, help="episodes per driver (12)")
     parser.add_argument(
-        "--seed", type=int, default=100, help="run seed of the episodes (100; not a training seed)"
+        "--seed",
+        type=int,
+        default=100,
+        help="run seed of the episodes (100, a validation seed; test seeds are 5000-8999)",
     )
     parser.add_argument(
         "--perception", choices=("tracker", "ground_truth"), default="tracker", help="(tracker)"
@@ -374,6 +438,17 @@ def add_trial_args(parser: argparse.ArgumentParser) -> None:
         "--allow-training-seeds",
         action="store_true",
         help="run a seed a policy was trained on, flagged",
+    )
+    parser.add_argument(
+        "--headline",
+        action="store_true",
+        help="the reported table: refused unless --seed is a test seed (5000-8999)",
+    )
+    parser.add_argument(
+        "--ledger",
+        type=Path,
+        default=DEFAULT_LEDGER,
+        help=f"where reads of test seeds are kept ({DEFAULT_LEDGER})",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -396,6 +471,8 @@ def trial_main(ns: argparse.Namespace) -> int:
             allow_training_seeds=ns.allow_training_seeds,
             command=getattr(ns, "command_line", "") or command_line(),
             progress=not ns.quiet,
+            headline=ns.headline,
+            ledger=ns.ledger,
         )
     except TrialError as exc:
         print(f"telesocial trial: {exc}", file=sys.stderr)
@@ -406,6 +483,7 @@ def trial_main(ns: argparse.Namespace) -> int:
         f"{info['wall_seconds']} s ({info['episodes_per_second']} episodes/s); "
         f"wrote {ns.out}/summary.md, summary.json, episodes.jsonl, boxplots.png"
     )
+    print(f"  {seed_set_line(info)}")
     for driver, data in document["drivers"].items():
         score = data["metrics"]["social_score"]
         flag = " (TRAINING SEED)" if data["training_seed"] else ""

@@ -177,3 +177,27 @@ def test_intervention_rounds_learn_from_takeovers_only(tmp_path: Path, capsys) -
     assert 0 < rollouts["labels"] < 2 * 200  # only what the expert drove
     manifest = json.loads((out / "round1" / "artifact" / "manifest.json").read_text())
     assert manifest["training"]["settings"]["warm_start"] is True
+
+
+def test_control_rounds_retrain_on_the_demonstrations_alone(tmp_path: Path, capsys) -> None:
+    from services.policy.train import train_policy
+    from services.policy.train_config import TrainConfig
+
+    data = collect_short_episodes(tmp_path / "demo.mcap", "group", 600, 0, 10.0)
+    base = tmp_path / "lstm-base"
+    train_policy("lstm", "group", [data], base, settings=TrainConfig(epochs=1), log=lambda _: None)
+    out = tmp_path / "control"
+    args = ["dagger", "--task", "group", "--policy", f"lstm@{base}", "--data", str(data)]
+    args += ["--rounds", "1", "--eval-episodes", "1", "--max-steps", "100"]
+    args += ["--mode", "control", "--warm-start", "--epochs", "2"]
+    args += ["--out", str(out), "--jobs", "1", "--quiet"]
+    assert main(args) == 0, capsys.readouterr()
+    doc = json.loads((out / "dagger.json").read_text())
+    round1 = doc["rounds"][1]
+    assert round1["rollouts"] is None and not (out / "round1" / "rollouts").exists()
+    assert round1["training"]["epochs"] == 2 and round1["training"]["gradient_steps"] > 0
+    manifest = json.loads((out / "round1" / "artifact" / "manifest.json").read_text())
+    assert [f["sha256"] for f in manifest["dataset"]["files"]] == [
+        f["sha256"] for f in json.loads((base / "manifest.json").read_text())["dataset"]["files"]
+    ]  # the same data as round 0: no new data
+    assert "no new data" in (out / "dagger.md").read_text()

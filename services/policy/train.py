@@ -95,6 +95,23 @@ def check_task(dataset: Dataset, task: str) -> None:
         raise ValueError(f"--task {task}, but these files hold another task: {', '.join(wrong)}")
 
 
+def check_seed_sets(dataset: Dataset) -> None:
+    """No file of the test seed set is trained on: those episodes are read once, for the
+    reported table (evaluation/seed_sets.py). A file without a seed is taken as given."""
+    from evaluation.seed_sets import seed_set
+
+    test = [
+        f"{f.name} (seed {f.seed})"
+        for f in dataset.files
+        if f.seed.isdigit() and seed_set(int(f.seed)) == "test"
+    ]
+    if test:
+        raise ValueError(
+            f"these files are of test seeds (5000-8999), which no model may be trained on: "
+            f"{', '.join(test)}"
+        )
+
+
 def train_policy(
     name: str,
     task: str,
@@ -135,6 +152,7 @@ def train_policy(
     t0 = time.perf_counter()
     dataset = data if isinstance(data, Dataset) else load_dataset(list(data), errors=errors)
     check_task(dataset, task)
+    check_seed_sets(dataset)
     split = make_split(
         settings.split,
         dataset.keys,

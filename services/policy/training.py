@@ -149,6 +149,7 @@ def _run_epochs(
     started = time.perf_counter()
     train_seconds = 0.0
     samples = 0
+    steps = 0  # optimiser steps: what a same-budget control (dagger --mode control) matches
     stop_reason = f"the epoch cap of {settings.epochs}"
     epoch = 0
     for epoch in range(1, settings.epochs + 1):
@@ -166,6 +167,7 @@ def _run_epochs(
             loss.backward()
             nn.utils.clip_grad_norm_(net.parameters(), settings.grad_clip)
             optimiser.step()
+            steps += 1
             total += float(err.detach().sum())
             count += int(err.numel())
         epoch_seconds = time.perf_counter() - t0
@@ -216,6 +218,7 @@ def _run_epochs(
         "stopped": stop_reason,
         "seconds": round(time.perf_counter() - started, 2),
         "train_seconds": round(train_seconds, 2),
+        "gradient_steps": steps,
         "samples_per_second": round(samples / max(train_seconds, 1e-9), 1),
         "history": history,
     }
