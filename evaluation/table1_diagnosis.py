@@ -16,6 +16,14 @@ it, and it shows what a split by windows promises against what new episodes give
 telesocial table1-diagnosis --artifacts data/diag --floors results/table1/diagnosis \\
     --test-data group=data/heldout/group-test.mcap --out results/table1/diagnosis/tables.json
 ```
+
+`--keep PREVIOUS.json` carries over every run of an earlier tables.json whose
+(setting, task, policy, seed) has no artifact now, marked `"carried": true`: a
+study whose artifacts were trained on other machines, or deleted after their
+numbers were read, is extended with new seeds without training the old ones
+again. A carried run is the earlier read's numbers, not a new measurement; the
+held-out collection must be the same file (`collect` is deterministic, and the
+command that made it is in the diagnosis).
 """
 
 from __future__ import annotations
@@ -180,6 +188,22 @@ def markdown(tables: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def carry_over(runs: dict[str, Any], previous: dict[str, Any]) -> int:
+    """Add to `runs` the runs of `previous` (an earlier tables.json's "runs") that it
+    lacks, marked carried; returns how many were added."""
+    added = 0
+    for setting, tasks in previous.items():
+        for task, policies in tasks.items():
+            for policy, seeds in policies.items():
+                for seed_text, entry in seeds.items():
+                    mine = runs.setdefault(setting, {}).setdefault(task, {}).setdefault(policy, {})
+                    seed = int(seed_text)
+                    if seed not in mine:
+                        mine[seed] = {**entry, "carried": True}
+                        added += 1
+    return added
+
+
 def diagnosis_main(ns: argparse.Namespace) -> int:
     from services.policy.dataset import load_dataset
     from telesocial.provenance import made
@@ -196,6 +220,14 @@ def diagnosis_main(ns: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"table1-diagnosis: {exc}", file=sys.stderr)
         return 2
+    if getattr(ns, "keep", None) is not None:
+        try:
+            previous = json.loads(ns.keep.read_text())["runs"]
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"table1-diagnosis: --keep {ns.keep}: {exc}", file=sys.stderr)
+            return 2
+        added = carry_over(runs, previous)
+        print(f"table1-diagnosis: {added} runs carried over from {ns.keep}", file=sys.stderr)
     if not runs:
         print(f"table1-diagnosis: no artifacts under {ns.artifacts}/*/s*/", file=sys.stderr)
         return 2
@@ -226,4 +258,11 @@ def add_diagnosis_args(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="TASK=FILE",
         help="a held-out collection (another run seed) every artifact of TASK is scored on",
+    )
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        metavar="PREVIOUS.json",
+        help="carry over the runs of an earlier tables.json that have no artifact now",
     )

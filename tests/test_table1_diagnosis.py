@@ -95,3 +95,30 @@ def test_the_command_writes_json_and_markdown(
     empty = argparse.Namespace(artifacts=tmp_path / "none", floors=floors, out=out, test_data=[])
     assert diagnosis_main(empty) == 2
     assert "no artifacts" in capsys.readouterr().err
+
+
+def test_keep_carries_runs_that_have_no_artifact_now(
+    layout: tuple[Path, Path, Path], tmp_path: Path
+) -> None:
+    artifacts, floors, _ = layout
+    first = tmp_path / "first.json"
+    ns = argparse.Namespace(artifacts=artifacts, floors=floors, out=first, test_data=[])
+    assert diagnosis_main(ns) == 0
+    previous = json.loads(first.read_text())
+    # An earlier study had a seed 7 that is not on this machine, and a seed 0 that is.
+    old = previous["runs"]["episodes"]["follow"]["gbr"]
+    old["7"] = {**old["0"], "test": 1.0}
+    old["0"] = {**old["0"], "test": 99.0}
+    first.write_text(json.dumps(previous))
+    second = tmp_path / "second.json"
+    keep = argparse.Namespace(
+        artifacts=artifacts, floors=floors, out=second, test_data=[], keep=first
+    )
+    assert diagnosis_main(keep) == 0
+    runs = json.loads(second.read_text())["runs"]["episodes"]["follow"]["gbr"]
+    assert runs["7"]["carried"] is True and runs["7"]["test"] == 1.0
+    assert "carried" not in runs["0"] and runs["0"]["test"] != 99.0  # the artifact wins
+    broken = argparse.Namespace(
+        artifacts=artifacts, floors=floors, out=second, test_data=[], keep=tmp_path / "x.json"
+    )
+    assert diagnosis_main(broken) == 2
