@@ -193,24 +193,30 @@ def dagger(
     ]
     files = list(data)
     current = base
+
+    def retrain(artifact: Path) -> Any:
+        """One round's training on `files`, from `current` with warm start: the same
+        settings in every mode, so the control spends what a correcting round does."""
+        return train_policy(
+            parsed.name,
+            task,
+            files,
+            artifact,
+            settings=TrainConfig(
+                seed=train_seed, epochs=epochs, max_minutes=max_minutes, warm_start=warm_start
+            ),
+            config=manifest.get("config"),
+            log=log,
+            command=command,
+            init=load_artifact(current) if warm_start else None,  # type: ignore[arg-type]
+        )
+
     for r in range(1, rounds + 1):
         seed = rollout_seeds[r - 1]
         if mode == "control":
             log(f"dagger round {r}: control, retraining on the {len(files)} demonstration files")
             artifact = out / f"round{r}" / "artifact"
-            trained = train_policy(
-                parsed.name,
-                task,
-                files,
-                artifact,
-                settings=TrainConfig(
-                    seed=train_seed, epochs=epochs, max_minutes=max_minutes, warm_start=warm_start
-                ),
-                config=manifest.get("config"),
-                log=log,
-                command=command,
-                init=load_artifact(current) if warm_start else None,  # type: ignore[arg-type]
-            )
+            trained = retrain(artifact)
             current = artifact
             history.append(
                 {
@@ -256,19 +262,7 @@ def dagger(
             f"{len(files)} files"
         )
         artifact = out / f"round{r}" / "artifact"
-        trained = train_policy(
-            parsed.name,
-            task,
-            files,
-            artifact,
-            settings=TrainConfig(
-                seed=train_seed, epochs=epochs, max_minutes=max_minutes, warm_start=warm_start
-            ),
-            config=manifest.get("config"),
-            log=log,
-            command=command,
-            init=load_artifact(current) if warm_start else None,  # type: ignore[arg-type]
-        )
+        trained = retrain(artifact)
         current = artifact
         history.append(
             {

@@ -158,13 +158,19 @@ def test_warm_start_goes_on_from_the_given_weights(tmp_path: Path) -> None:
     assert warm.manifest["training"]["settings"]["warm_start"] is True
 
 
-def test_intervention_rounds_learn_from_takeovers_only(tmp_path: Path, capsys) -> None:
+def _lstm_base(tmp_path: Path) -> tuple[Path, Path]:
+    """Short group demonstrations and an LSTM trained one epoch on them: round 0."""
     from services.policy.train import train_policy
     from services.policy.train_config import TrainConfig
 
     data = collect_short_episodes(tmp_path / "demo.mcap", "group", 600, 0, 10.0)
     base = tmp_path / "lstm-base"
     train_policy("lstm", "group", [data], base, settings=TrainConfig(epochs=1), log=lambda _: None)
+    return data, base
+
+
+def test_intervention_rounds_learn_from_takeovers_only(tmp_path: Path, capsys) -> None:
+    data, base = _lstm_base(tmp_path)
     out = tmp_path / "dagger"
     args = ["dagger", "--task", "group", "--policy", f"lstm@{base}", "--data", str(data)]
     args += ["--rounds", "1", "--episodes-per-round", "2", "--eval-episodes", "1"]
@@ -180,12 +186,7 @@ def test_intervention_rounds_learn_from_takeovers_only(tmp_path: Path, capsys) -
 
 
 def test_control_rounds_retrain_on_the_demonstrations_alone(tmp_path: Path, capsys) -> None:
-    from services.policy.train import train_policy
-    from services.policy.train_config import TrainConfig
-
-    data = collect_short_episodes(tmp_path / "demo.mcap", "group", 600, 0, 10.0)
-    base = tmp_path / "lstm-base"
-    train_policy("lstm", "group", [data], base, settings=TrainConfig(epochs=1), log=lambda _: None)
+    data, base = _lstm_base(tmp_path)
     out = tmp_path / "control"
     args = ["dagger", "--task", "group", "--policy", f"lstm@{base}", "--data", str(data)]
     args += ["--rounds", "1", "--eval-episodes", "1", "--max-steps", "100"]
