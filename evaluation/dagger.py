@@ -29,7 +29,7 @@ Round 0 is the behaviour-cloned artifact as given. Round r ≥ 1:
 4. **evaluate** it with `telesocial trial` on held-out episodes (`--eval-seed`,
    the same episodes every round). The evaluation chooses the round, so it must
    be a validation seed, and the rollouts must be training seeds
-   (evaluation/seed_sets.py); the chosen round is then read on test seeds by
+   (telesocial/seed_sets.py); the chosen round is then read on test seeds by
    `trial --headline`.
 
 The rollouts are recordings like any other: expert labels on `pilot/cmd_vel`,
@@ -60,10 +60,10 @@ from evaluation.closed_loop import (
     episode_file,
     run_jobs,
 )
-from evaluation.seed_sets import SeedSetError, require
 from evaluation.trial import HEADLINE, TrialError, bootstrap_ci, format_stats, run_trial
 from services.sim.state import TASKS
 from telesocial.provenance import command_line, made, markdown_block, source_revision
+from telesocial.seed_sets import SeedSetError, require
 
 MODES = ("dagger", "intervention", "control")
 #: The metrics the learning curve draws, per task.
@@ -138,7 +138,7 @@ def dagger(
     if eval_seed in rollout_seeds:
         raise TrialError(f"--eval-seed {eval_seed} is a rollout seed ({rollout_seeds})")
     # The evaluation chooses rounds, so it is a validation seed; the rollouts are data,
-    # so they are training seeds (evaluation/seed_sets.py). A test seed here would
+    # so they are training seeds (telesocial/seed_sets.py). A test seed here would
     # choose on the episodes the reported table reads.
     try:
         require(eval_seed, ("validation",), "dagger's --eval-seed (it chooses the round)")

@@ -9,7 +9,7 @@ collections it was trained on; a trial seed among theirs would judge it on
 episodes it learned from, so it is refused (`--allow-training-seeds` runs it and
 flags every row of that policy).
 
-Every seed belongs to one of three sets (evaluation/seed_sets.py): training,
+Every seed belongs to one of three sets (telesocial/seed_sets.py): training,
 validation (every choice) and test (the reported table, read once). The summary
 says which. A seed of the training set is refused like a policy's own training
 seed. `--headline` refuses anything but a test seed, and every read of a test
@@ -50,10 +50,10 @@ from evaluation.closed_loop import (
     run_jobs,
 )
 from evaluation.degraded import is_expert_driven, parse_degraded
-from evaluation.seed_sets import DEFAULT_LEDGER, SeedSetError, TestLedger, seed_set
 from services.sim.state import TASKS
 from telesocial.errors import TelesocialError
 from telesocial.provenance import command_line, made, markdown_block, source_revision
+from telesocial.seed_sets import DEFAULT_LEDGER, SeedSetError, TestLedger, seed_set
 
 #: The metrics every task's summary table shows after its own.
 _COMMON = (
@@ -244,7 +244,7 @@ def markdown(
 
 
 def seed_set_line(info: dict[str, Any]) -> str:
-    """What the seed's set makes of this table (evaluation/seed_sets.py)."""
+    """What the seed's set makes of this table (telesocial/seed_sets.py)."""
     which = info.get("seed_set", seed_set(info["seed"]))
     if which == "test":
         earlier = info.get("earlier_test_reads", [])

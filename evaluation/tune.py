@@ -113,6 +113,48 @@ def shipped_params(policy: str) -> dict[str, Any]:
     return params
 
 
+def open_study(
+    seed: int, storage: str | None, study_name: str | None, first: dict[str, Any], mark: str
+) -> Any:
+    """A minimising study with optuna's TPE sampler seeded by `seed`, kept in `storage`
+    (resumed from it if it is there). A new one starts from the parameters `first`, the
+    trial to beat, flagged by the user attribute `mark` (for the table)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(
+        direction="minimize",
+        sampler=optuna.samplers.TPESampler(seed=seed),
+        storage=storage,
+        study_name=study_name,
+        load_if_exists=storage is not None,
+    )
+    if not study.trials:  # a new study (not one resumed from --storage) starts from it
+        study.enqueue_trial(first, user_attrs={mark: True})
+    return study
+
+
+def trials_table(
+    trials: list[dict[str, Any]],
+    value: tuple[str, str],
+    mark: str,
+    tail: tuple[tuple[str, str], ...],
+) -> list[str]:
+    """A Markdown table of `trials`, best (lowest `value` = (key, header)) first: one
+    column per parameter, the trial flagged `mark` labelled so, then the `tail` columns
+    ((key, header) each)."""
+    key, header = value
+    names = sorted({k for t in trials for k in t["params"]})
+    heads = ["trial", header, *names, *(h for _, h in tail)]
+    lines = ["| " + " | ".join(heads) + " |", "|---" * len(heads) + "|"]
+    for t in sorted(trials, key=lambda t: t[key]):
+        number = f"{t['number']} ({mark})" if t.get(mark) else str(t["number"])
+        cells = [number, f"{t[key]:.5f}", *(_cell(t["params"].get(n, "")) for n in names)]
+        cells += [str(t.get(k, "")) for k, _ in tail]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def run_study(
     policy: str,
     task: str,
@@ -171,16 +213,7 @@ def run_study(
         )
         return value
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(
-        direction="minimize",
-        sampler=optuna.samplers.TPESampler(seed=seed),
-        storage=storage,
-        study_name=study_name,
-        load_if_exists=storage is not None,
-    )
-    if not study.trials:  # a new study (not one resumed from --storage) starts from it
-        study.enqueue_trial(shipped_params(policy), user_attrs={"shipped": True})
+    study = open_study(seed, storage, study_name, shipped_params(policy), "shipped")
     study.optimize(objective, n_trials=trials)
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     best = study.best_trial
@@ -213,7 +246,6 @@ def run_study(
 def markdown(result: dict[str, Any], record: dict[str, str]) -> str:
     from telesocial.provenance import markdown_block
 
-    names = sorted({k for t in result["trials"] for k in t["params"]})
     lines = [
         f"# Recipe search: {result['policy']} on {result['task']} (validation only)",
         "",
@@ -224,17 +256,13 @@ def markdown(result: dict[str, Any], record: dict[str, str]) -> str:
         f"{result['best']['number']}, validation MSE {result['best']['val_mse']:.5f}: "
         f"`{TRAIN_FILE}` and `{POLICY_FILE}` hold it (`train --train-config`, `--config`).",
         "",
-        "| trial | val MSE | " + " | ".join(names) + " | s | stopped |",
-        "|---" * (len(names) + 4) + "|",
+        *trials_table(
+            result["trials"],
+            ("val_mse", "val MSE"),
+            "shipped",
+            (("seconds", "s"), ("stopped", "stopped")),
+        ),
     ]
-    for t in sorted(result["trials"], key=lambda t: t["val_mse"]):
-        cells = [_cell(t["params"].get(n, "")) for n in names]
-        number = f"{t['number']} (shipped)" if t.get("shipped") else str(t["number"])
-        lines.append(
-            f"| {number} | {t['val_mse']:.5f} | "
-            + " | ".join(cells)
-            + f" | {t['seconds']} | {t['stopped']} |"
-        )
     return "\n".join(lines) + "\n"
 
 

@@ -217,6 +217,13 @@ DEFERRED: tuple[Deferred, ...] = (
         "tune_main",
     ),
     Deferred(
+        "tune-controller",
+        "choose the hard-coded controller's gains in closed loop, on validation seeds only",
+        "evaluation.tune_controller",
+        "add_tune_controller_args",
+        "tune_controller_main",
+    ),
+    Deferred(
         "plot-outputs",
         "the DBSoC paper's Fig. 5: predicted vs demonstrated",
         "evaluation.plot_outputs",

@@ -245,7 +245,7 @@ def test_a_manifest_that_is_not_json(copy_of) -> None:
         ("conv", lambda m: m["config"].update(dense=[50]), "weights do not match"),
         ("gbr", lambda m: m["config"].update(k=1, steps=1), "gbr trees test input"),
         ("dbsoc", lambda m: m.update(policy="dbsoc2"), "not known"),
-        ("dbsoc", lambda m: m.update(policy="hardcoded"), "takes no artifact"),
+        ("dbsoc", lambda m: m.update(policy="hardcoded"), "takes no weights"),
         ("lstm", lambda m: m["config"].update(history=-1), "history"),
         ("gbr", lambda m: m.update(format="something/2"), "format"),
     ],

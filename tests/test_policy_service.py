@@ -80,7 +80,7 @@ def test_bad_requests_get_clear_errors_and_change_nothing(
                 "no artifact": {"op": "use", "policy": "dbsoc@nowhere"},
                 "mismatched": {"op": "use", "policy": "dbsoc@lstm-group"},
                 "unknown policy": {"op": "use", "policy": "nosuch"},
-                "takes no artifact": {"op": "use", "policy": "hardcoded@x"},
+                "no artifact 'x'": {"op": "use", "policy": "hardcoded@x"},
                 "unknown op": {"op": "dance"},
                 "needs 'policy'": {"op": "use"},
                 "unknown request field": {"op": "status", "polcy": "dbsoc"},

@@ -12,6 +12,7 @@ from services.policy.dataset import file_metadata
 from services.policy.registry import load_artifact
 from telesocial.cli import main
 from telesocial.provenance import command_line, source_revision
+from telesocial.seed_sets import seed_set
 
 
 def test_command_line_quotes_what_a_shell_would_need() -> None:
@@ -54,19 +55,29 @@ def test_every_shipped_artifact_names_the_commands_that_made_it() -> None:
     """models/: each manifest records the command that made it (`telesocial train`, or a
     correction round of `telesocial dagger`), the source revision, and, per dataset file,
     the `telesocial collect` command (or the dagger run whose rollout it is) and its hash;
-    all on tracks the tracker produced, as the paper's were."""
+    all on tracks the tracker produced, as the paper's were. A config-only artifact (the
+    hard-coded controller's tuned gains) records its `telesocial tune-controller` search,
+    on a validation seed."""
     models = Path(__file__).resolve().parent.parent / "models"
     manifests = sorted(models.glob("*/manifest.json"))
     assert len(manifests) >= 8
+    learned = []
     for path in manifests:
         manifest = json.loads(path.read_text())
         words = shlex.split(manifest["command"])
+        # Made from committed code: a revision, and not an edited tree.
+        assert manifest["source_revision"] and "dirty" not in manifest["source_revision"], path
+        if not manifest["weights"]["arrays"]:
+            assert words[:2] == ["telesocial", "tune-controller"], path
+            assert words[words.index("--task") + 1] == manifest["task"], path
+            assert seed_set(manifest["tuning"]["seed"]) == "validation", path
+            assert load_artifact(path.parent).config_dict() == manifest["config"], path
+            continue
+        learned.append(path)
         assert words[:2] in (["telesocial", "train"], ["telesocial", "dagger"]), path
         policy = words[words.index("--policy") + 1]
         assert policy.partition("@")[0] == manifest["policy"], path
         assert words[words.index("--task") + 1] == manifest["task"], path
-        # Made from committed code: a revision, and not an edited tree.
-        assert manifest["source_revision"] and "dirty" not in manifest["source_revision"], path
         for recorded in manifest["dataset"]["files"]:
             made = shlex.split(recorded["command"])
             assert made[:2] in (["telesocial", "collect"], ["telesocial", "dagger"]), path
@@ -76,7 +87,7 @@ def test_every_shipped_artifact_names_the_commands_that_made_it() -> None:
             assert len(recorded["sha256"]) == 64, path
             assert recorded["source_revision"] and "dirty" not in recorded["source_revision"]
         assert len(manifest["dataset"]["hash"]) == 64
-    bc = [m for m in manifests if "dagger" not in m.parent.name]
+    bc = [m for m in learned if "dagger" not in m.parent.name]
     assert len(bc) == 8  # the behaviour-cloned eight of Table I
 
 

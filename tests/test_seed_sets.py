@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from evaluation.seed_sets import SeedSetError, TestLedger, pick, require, seed_set
 from telesocial.cli import main
+from telesocial.seed_sets import SeedSetError, TestLedger, pick, require, seed_set
 
 
 def test_every_seed_has_one_set_and_past_seeds_keep_their_meaning() -> None:

@@ -1,7 +1,9 @@
 """What the policy service can run: `NAME[@ARTIFACT]` specs, the model directory, loading.
 
-A spec names a registered policy and, for a learned one, an artifact. ARTIFACT is,
-in the order tried: a directory path (absolute, or relative to the working
+A spec names a registered policy and, for a learned one, an artifact. A policy
+without weights may name one too: a config-only artifact, which holds a tuned config
+(`hardcoded@models/hardcoded-tuned-follow`); its bare name is its defaults. ARTIFACT
+is, in the order tried: a directory path (absolute, or relative to the working
 directory), a directory under the model directory, or a content-hash prefix (at
 least 6 hex digits) of exactly one artifact found there. A learned policy named
 without an artifact takes the newest (manifest `created`) artifact of that
@@ -128,16 +130,15 @@ def _artifact_hint(name: str, model_dir: str | Path) -> str:
 
 
 def resolve_artifact(spec: Spec, model_dir: str | Path, task: str = "") -> Path | None:
-    """The artifact directory `spec` means (None for a policy that takes none); a bare
-    name prefers artifacts of `task`."""
+    """The artifact directory `spec` means (None for a policy without weights named
+    bare: its defaults); a bare learned name prefers artifacts of `task`."""
     try:
         cls = policy_class(spec.name)
     except UnknownPolicyError as exc:
         raise LoadError(f"{exc}{_artifact_hint(spec.name, model_dir)}") from None
     root = Path(model_dir)
-    if not cls.learned:
-        if spec.artifact is not None:
-            raise LoadError(f"policy {spec.name!r} takes no artifact (got @{spec.artifact})")
+    if spec.artifact is None and not cls.learned:
+        # Its defaults, never the newest tuned config: bare `hardcoded` stays the paper's.
         return None
     if spec.artifact is None:
         mine = [a for a in scan_artifacts(root)[0] if a.policy == spec.name]

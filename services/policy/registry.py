@@ -98,22 +98,45 @@ def create(name: str, **config: Any) -> Policy:
 def load_artifact(path: str | Path) -> Policy:
     """The policy saved in artifact directory `path`, from those files alone.
 
-    ArtifactError for a missing directory or file, a content-hash mismatch (changed or
-    truncated files), a bad manifest, an unknown policy, or weights that do not fit the
-    manifest's config.
+    A policy without weights (the hard-coded controller) loads from a config-only
+    artifact (services/policy/config_artifact.py): its manifest's config, and a weights
+    file that holds no arrays (hashed like any other, so a tuned config cannot change
+    unseen). ArtifactError for a missing directory or file, a content-hash mismatch
+    (changed or truncated files), a bad manifest, an unknown policy, a config that does
+    not fit the policy, weights that do not fit the manifest's config, or weights given
+    to a policy that has none.
     """
     manifest, arrays = read_artifact(path)
     name = manifest["policy"]
     cls = _registered(name)
     if cls is None:
         raise ArtifactError(f"{path}: policy {name!r} is not known (known: {known_policies()})")
-    if not issubclass(cls, LearnedPolicy):
-        raise ArtifactError(f"{path}: policy {name!r} takes no artifact")
+    learned = issubclass(cls, LearnedPolicy)
+    if not learned and arrays:
+        shown = ", ".join(sorted(arrays)[:3]) + (", …" if len(arrays) > 3 else "")
+        raise ArtifactError(
+            f"{path}: policy {name!r} takes no weights (a config-only artifact), "
+            f"yet the artifact holds {len(arrays)} arrays ({shown})"
+        )
     try:
         config = from_dict(cls.Config, manifest["config"])
     except ConfigError as exc:
         raise ArtifactError(f"{path}: manifest config does not fit {name}: {exc}") from None
     policy = cls(config)
+    if isinstance(policy, LearnedPolicy):
+        _restore(policy, path, manifest, arrays)
+    policy.artifact = manifest["content_hash"]
+    policy.artifact_path = str(path)
+    task = manifest.get("task", "")
+    policy.task = task if isinstance(task, str) else ""
+    policy.reset()
+    return policy
+
+
+def _restore(
+    policy: LearnedPolicy, path: str | Path, manifest: dict[str, Any], arrays: dict[str, Any]
+) -> None:
+    """Weights and normalisation into `policy`; ArtifactError where they do not fit."""
     normalisation = manifest.get("normalisation", {})
     if not isinstance(normalisation, dict):
         raise ArtifactError(f"{path}: manifest normalisation is not an object")
@@ -123,9 +146,3 @@ def load_artifact(path: str | Path) -> Policy:
         raise ArtifactError(f"{path}: {exc}") from None
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise ArtifactError(f"{path}: weights do not fit the manifest: {exc}") from None
-    policy.artifact = manifest["content_hash"]
-    policy.artifact_path = str(path)
-    task = manifest.get("task", "")
-    policy.task = task if isinstance(task, str) else ""
-    policy.reset()
-    return policy

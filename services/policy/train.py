@@ -97,8 +97,8 @@ def check_task(dataset: Dataset, task: str) -> None:
 
 def check_seed_sets(dataset: Dataset) -> None:
     """No file of the test seed set is trained on: those episodes are read once, for the
-    reported table (evaluation/seed_sets.py). A file without a seed is taken as given."""
-    from evaluation.seed_sets import seed_set
+    reported table (telesocial/seed_sets.py). A file without a seed is taken as given."""
+    from telesocial.seed_sets import seed_set
 
     test = [
         f"{f.name} (seed {f.seed})"

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from telesocial.errors import TelesocialError
+
 SeedSet = Literal["training", "validation", "test"]
 
 TRAINING_RANGES = ((0, 100), (1000, 2000))
@@ -37,7 +39,7 @@ TEST_RANGE = (5000, 9000)
 DEFAULT_LEDGER = Path("results/test-seed-reads.jsonl")
 
 
-class SeedSetError(ValueError):
+class SeedSetError(TelesocialError, ValueError):
     """A seed used for what its set forbids (choosing on test, judging on training)."""
 
 
