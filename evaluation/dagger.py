@@ -291,7 +291,7 @@ def dagger(
         "data": [str(p) for p in data],
         "wall_seconds": round(time.perf_counter() - started, 1),
     }
-    record = made(command or command_line())
+    record = made(command or command_line(), revision)
     document = record | {"dagger": info, "rounds": history}
     (out / "dagger.json").write_text(json.dumps(document, indent=1, sort_keys=True) + "\n")
     (out / "dagger.md").write_text(markdown(task, document, record))

@@ -400,7 +400,7 @@ def run_trial(
             seed, tool="trial", task=task, what=list(specs), revision=revision, out=str(out)
         )
         info["earlier_test_reads"] = [r.as_dict() for r in earlier]
-    record_ = made(command or command_line())
+    record_ = made(command or command_line(), revision)
     document = record_ | {"trial": info, "drivers": summary}
     (out / "summary.json").write_text(json.dumps(document, indent=1, sort_keys=True) + "\n")
     (out / "summary.md").write_text(markdown(task, summary, record_, info))

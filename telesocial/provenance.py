@@ -60,11 +60,14 @@ def source_revision(repo: Path = _REPO) -> str:
     return f"{commit}-dirty" if changed else commit
 
 
-def made(command: str) -> dict[str, str]:
-    """What a results file records of its making: command, source revision, date (UTC)."""
+def made(command: str, revision: str | None = None) -> dict[str, str]:
+    """What a results file records of its making: command, source revision, date (UTC).
+
+    `revision`: the one the run started at (a long run's tree may change under it; the
+    code that ran is the code at the start). None: the tree's now."""
     return {
         "command": command,
-        "revision": source_revision() or "unknown",
+        "revision": revision or source_revision() or "unknown",
         "date": dt.datetime.now(dt.UTC).date().isoformat(),
     }
 
