@@ -213,54 +213,41 @@ def dagger(
 
     for r in range(1, rounds + 1):
         seed = rollout_seeds[r - 1]
+        rollouts: dict[str, Any] | None = None
         if mode == "control":
             log(f"dagger round {r}: control, retraining on the {len(files)} demonstration files")
-            artifact = out / f"round{r}" / "artifact"
-            trained = retrain(artifact)
-            current = artifact
-            history.append(
-                {
-                    "round": r,
-                    "artifact": str(artifact),
-                    "beta": None,
-                    "rollout_seed": None,
-                    "rollouts": None,
-                    "training": _training_of(trained),
-                    "eval": evaluate(r, artifact),
-                }
+        else:
+            rollout_dir = out / f"round{r}" / "rollouts"
+            correction = Mixing(beta(r, beta0)) if mode == "dagger" else Takeover()
+            job = Job(
+                task,  # type: ignore[arg-type]
+                f"{parsed.name}@{current}",
+                tuple(EpisodeKey(seed, e) for e in range(episodes_per_round)),
+                perception="tracker",
+                model_dir=model_dir,
+                batch=batch,
+                correction=correction,
+                labels="all" if mode == "dagger" else "expert",
+                record_dir=str(rollout_dir),
+                max_steps=max_steps,
+                name=f"{parsed.name}-round{r}",
+                extra={"command": command, "source_revision": revision},
             )
-            continue
-        rollout_dir = out / f"round{r}" / "rollouts"
-        correction = Mixing(beta(r, beta0)) if mode == "dagger" else Takeover()
-        job = Job(
-            task,  # type: ignore[arg-type]
-            f"{parsed.name}@{current}",
-            tuple(EpisodeKey(seed, e) for e in range(episodes_per_round)),
-            perception="tracker",
-            model_dir=model_dir,
-            batch=batch,
-            correction=correction,
-            labels="all" if mode == "dagger" else "expert",
-            record_dir=str(rollout_dir),
-            max_steps=max_steps,
-            name=f"{parsed.name}-round{r}",
-            extra={"command": command, "source_revision": revision},
-        )
-        log(f"dagger round {r}: {episodes_per_round} rollouts of seed {seed} ({mode})")
-        results = run_jobs([job], workers=workers)
+            log(f"dagger round {r}: {episodes_per_round} rollouts of seed {seed} ({mode})")
+            results = run_jobs([job], workers=workers)
 
-        added = [
-            episode_file(rollout_dir, job.label, EpisodeKey(x.seed, x.episode))
-            for x in results
-            if x.labels > 0
-        ]
-        files += added
-        rollouts = _rollout_summary(results)
-        log(
-            f"dagger round {r}: {rollouts['labels']} labelled ticks in {len(added)} episodes, "
-            f"{rollouts['takeovers_per_episode']:.1f} takeovers an episode; retraining on "
-            f"{len(files)} files"
-        )
+            added = [
+                episode_file(rollout_dir, job.label, EpisodeKey(x.seed, x.episode))
+                for x in results
+                if x.labels > 0
+            ]
+            files += added
+            rollouts = _rollout_summary(results)
+            log(
+                f"dagger round {r}: {rollouts['labels']} labelled ticks in {len(added)} episodes, "
+                f"{rollouts['takeovers_per_episode']:.1f} takeovers an episode; retraining on "
+                f"{len(files)} files"
+            )
         artifact = out / f"round{r}" / "artifact"
         trained = retrain(artifact)
         current = artifact
@@ -269,7 +256,7 @@ def dagger(
                 "round": r,
                 "artifact": str(artifact),
                 "beta": beta(r, beta0) if mode == "dagger" else None,
-                "rollout_seed": seed,
+                "rollout_seed": None if mode == "control" else seed,
                 "rollouts": rollouts,
                 "training": _training_of(trained),
                 "eval": evaluate(r, artifact),
