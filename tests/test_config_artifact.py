@@ -5,6 +5,7 @@ tampered with or does not fit."""
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -105,10 +106,15 @@ def test_the_policy_service_swaps_to_a_tuned_config(tmp_path: Path) -> None:
     )
     future = sw.use("hardcoded@tuned")
     i = 0
+    # The candidate loads on a background thread: tick as the live loop does (10 ms
+    # apart here) until it is in, bounded in time rather than in ticks, which a busy
+    # machine would run through before the load ends.
+    deadline = time.monotonic() + 30.0
     while not future.done():
-        assert i < 2000, "the swap never completed"
+        assert time.monotonic() < deadline, "the swap never completed"
         sw.tick(_someone(i))
         i += 1
+        time.sleep(0.01)
     assert future.result()["active"] == "hardcoded"
     status = sw.status_dict()
     assert status["active_artifact"] == digest and status["active_path"] == str(tmp_path / "tuned")
