@@ -77,9 +77,10 @@ def describe(reply: dict[str, Any]) -> str:
     if op == "list":
         lines = ["policies: " + ", ".join(p["name"] for p in reply.get("policies", []))]
         lines.append(f"artifacts in {reply.get('model_dir', '?')}/:")
-        for a in reply.get("artifacts", []):
-            spec = f"{a['policy']}@{a['artifact']}"
-            lines.append(f"  {spec:<28} task {a['task'] or '—':<8} {a['content_hash'][:8]}")
+        specs = [f"{a['policy']}@{a['artifact']}" for a in reply.get("artifacts", [])]
+        width = max([28, *(len(s) + 1 for s in specs)])  # one column, however long a name
+        for spec, a in zip(specs, reply.get("artifacts", []), strict=True):
+            lines.append(f"  {spec:<{width}} task {a['task'] or '—':<8} {a['content_hash'][:8]}")
         lines += [f"  unreadable: {u}" for u in reply.get("unreadable", [])]
         return "\n".join(lines)
     if op == "status":
