@@ -126,8 +126,11 @@ def run_search(
     command: str = "",
     revision: str = "",
     log: Callable[[str], None] = print,
+    max_minutes: float = 0.0,
 ) -> dict[str, Any]:
-    """The search: every trial's parameters, objective and metric means, and the best."""
+    """The search: every trial's parameters, objective and metric means, and the best.
+    `max_minutes` > 0 starts no trial after that much wall time (optuna's timeout): a
+    search on a loaded machine ends on time with the trials it finished."""
     from services.policy.config_artifact import write_config_artifact
     from services.policy.registry import create
 
@@ -178,7 +181,7 @@ def run_search(
             return value
 
         study = open_study(seed, storage, study_name, paper_params(), "paper")
-        study.optimize(objective, n_trials=trials)
+        study.optimize(objective, n_trials=trials, timeout=max_minutes * 60 or None)
 
     return summarise(study, task, seed=seed, episodes=episodes, perception=perception) | {
         "max_steps": max_steps,
@@ -318,6 +321,7 @@ def tune_controller_main(ns: argparse.Namespace) -> int:
             command=record["command"],
             revision=revision,
             log=log,
+            max_minutes=max(0.0, getattr(ns, "max_minutes", 0.0)),
         )
     except (SeedSetError, ConfigError, ValueError, OSError) as exc:
         print(f"telesocial tune-controller: {exc}", file=sys.stderr)
@@ -342,6 +346,12 @@ def tune_controller_main(ns: argparse.Namespace) -> int:
 def add_tune_controller_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", choices=TASKS, required=True)
     parser.add_argument("--trials", type=int, default=20, help="optuna trials (20)")
+    parser.add_argument(
+        "--max-minutes",
+        type=float,
+        default=0.0,
+        help="start no trial after this long (0: no cap); the finished trials are kept",
+    )
     parser.add_argument("--episodes", type=int, default=24, help="episodes per trial (24)")
     parser.add_argument(
         "--seed", type=int, default=100, help="a validation seed: the episodes and the sampler"

@@ -126,3 +126,12 @@ def test_the_objective_is_the_documented_one() -> None:
     # Lost is the headline: a trial that loses the pair less wins despite a longer distance.
     assert objective_value("follow", {"lost": 0.0, "pair_distance_m": 3.0}) < follow
     assert objective_value("group", {"goal_distance_m": math.nan}) == math.inf
+
+
+def test_a_minute_cap_ends_the_search_with_the_trials_it_finished(tmp_path: Path) -> None:
+    ns = _ns(tmp_path, task="group", trials=50, max_steps=30)
+    ns.artifact = None
+    ns.max_minutes = 1e-6  # past the cap after the first trial: no second one starts
+    assert tune_controller_main(ns) == 0
+    trials = json.loads((ns.out / "trials.json").read_text())["trials"]
+    assert len(trials) == 1 and trials[0]["paper"] is True

@@ -39,7 +39,7 @@ def write_config_artifact(
     ValueError for a learned policy: its artifact needs its weights (`telesocial train`).
     """
     # train.py's list of package versions, so both kinds of artifact record the same ones.
-    from services.policy.train import _versions
+    from services.policy.train import package_versions
 
     if isinstance(policy, LearnedPolicy):
         raise ValueError(f"policy {policy.name!r} has weights: its artifact comes from training")
@@ -53,7 +53,7 @@ def write_config_artifact(
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": command,
         "source_revision": revision,
-        "versions": _versions(),
+        "versions": package_versions(),
         **(extra or {}),
     }
     return write_artifact(out, manifest, {})

@@ -41,7 +41,7 @@ def stderr_log(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def _versions() -> dict[str, str]:
+def package_versions() -> dict[str, str]:
     out = {}
     for package in ("telesocial", "torch", "numpy", "scikit-learn", "opencv-python-headless"):
         try:
@@ -203,7 +203,7 @@ def train_policy(
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": command,
         "source_revision": revision,
-        "versions": _versions(),
+        "versions": package_versions(),
     }
     out_path = Path(out) if out is not None else None
     if out_path is not None:
