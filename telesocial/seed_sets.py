@@ -75,27 +75,6 @@ def ranges_text() -> str:
     return f"training {train}; test {TEST_RANGE[0]}-{TEST_RANGE[1] - 1}; validation the rest"
 
 
-def pick(which: SeedSet, index: int = 0) -> int:
-    """The `index`-th seed of a set, in order (validation skips the other two)."""
-    if index < 0:
-        raise ValueError("index must be non-negative")
-    if which == "test":
-        seed = TEST_RANGE[0] + index
-        if seed >= TEST_RANGE[1]:
-            raise ValueError(f"the test set has {TEST_RANGE[1] - TEST_RANGE[0]} seeds")
-        return seed
-    if which == "training":
-        flat = [s for lo, hi in TRAINING_RANGES for s in range(lo, hi)]
-        return flat[index]
-    seed, seen = 100, -1
-    while True:
-        if seed_set(seed) == "validation":
-            seen += 1
-            if seen == index:
-                return seed
-        seed += 1
-
-
 @dataclass(frozen=True)
 class Read:
     """One read of a test seed."""

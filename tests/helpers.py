@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -10,7 +11,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import zenoh
+
+from schemas.messages import Header, Track, Tracks
 
 #: Wall-clock bounds in tests are the spec's figure times this: a loaded 2-core
 #: machine (a CPU hog beside the suite) runs a Python process at half speed or
@@ -66,3 +70,32 @@ def terminate(proc: subprocess.Popen, timeout: float = 15.0) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def track_stream(n: int, seed: int = 0) -> list[Tracks]:
+    """Two people drifting around the robot, the first one the target."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        tracks = []
+        for pid, (r0, p0) in enumerate(((1.6, 0.3), (2.4, -0.8)), start=1):
+            rho = r0 + 0.4 * math.sin(i / 9 + pid) + 0.02 * rng.standard_normal()
+            phi = p0 + 0.5 * math.cos(i / 13 + pid)
+            tracks.append(
+                Track(
+                    id=pid,
+                    rho=rho,
+                    phi=phi,
+                    rho_dot=0.0,
+                    phi_dot=0.0,
+                    x=rho * math.cos(phi),
+                    y=rho * math.sin(phi),
+                    vx=0.2 * math.cos(i / 5),
+                    vy=0.2 * math.sin(i / 7),
+                    confidence=0.9,
+                    age=i * 0.1,
+                    is_target=pid == 1,
+                )
+            )
+        out.append(Tracks(header=Header(stamp=0.1 * i, seq=i), tracks=tracks, target_id=1))
+    return out

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from evaluation.closed_loop import EpisodeKey, Job, run_jobs
-from schemas.messages import Header, Track, Tracks
 from services.policy.artifact import MANIFEST, WEIGHTS, ArtifactError, content_hash
 from services.policy.catalog import LoadError, catalog, identify, load_policy, parse_spec
 from services.policy.config_artifact import write_config_artifact
 from services.policy.hardcoded import HardcodedConfig
 from services.policy.registry import create, load_artifact
 from services.policy.switcher import PolicySwitcher
+from tests.helpers import track_stream
 
 
 def _tuned(out: Path, **config: float) -> str:
@@ -77,25 +77,6 @@ def test_a_closed_loop_driver_runs_the_artifacts_config(tmp_path: Path) -> None:
     assert brisk["pair_distance_m"] != bare["pair_distance_m"]
 
 
-def _someone(i: int) -> Tracks:
-    rho, phi = 2.5 + 0.01 * i, 0.4
-    person = Track(
-        id=1,
-        rho=rho,
-        phi=phi,
-        rho_dot=0.0,
-        phi_dot=0.0,
-        x=rho * np.cos(phi),
-        y=rho * np.sin(phi),
-        vx=0.0,
-        vy=0.0,
-        confidence=0.9,
-        age=0.1 * i,
-        is_target=True,
-    )
-    return Tracks(header=Header(stamp=0.1 * i, seq=i), tracks=[person], target_id=1)
-
-
 def test_the_policy_service_swaps_to_a_tuned_config(tmp_path: Path) -> None:
     """`policy use hardcoded@DIR`: the service's switcher, with the catalog's loader."""
     digest = _tuned(tmp_path / "tuned", k_rho=3.0, k_phi=2.5)
@@ -104,6 +85,7 @@ def test_the_policy_service_swaps_to_a_tuned_config(tmp_path: Path) -> None:
         lambda spec: load_policy(spec, tmp_path),
         identify=lambda spec: identify(spec, tmp_path),
     )
+    messages = track_stream(3100)  # a 10 ms tick for 30 s, and one past the deadline
     future = sw.use("hardcoded@tuned")
     i = 0
     # The candidate loads on a background thread: tick as the live loop does (10 ms
@@ -112,16 +94,16 @@ def test_the_policy_service_swaps_to_a_tuned_config(tmp_path: Path) -> None:
     deadline = time.monotonic() + 30.0
     while not future.done():
         assert time.monotonic() < deadline, "the swap never completed"
-        sw.tick(_someone(i))
+        sw.tick(messages[i])
         i += 1
         time.sleep(0.01)
     assert future.result()["active"] == "hardcoded"
     status = sw.status_dict()
     assert status["active_artifact"] == digest and status["active_path"] == str(tmp_path / "tuned")
-    tuned = create("hardcoded", k_rho=3.0, k_phi=2.5).act(_someone(i))
-    out = sw.tick(_someone(i)).command
+    tuned = create("hardcoded", k_rho=3.0, k_phi=2.5).act(messages[i])
+    out = sw.tick(messages[i]).command
     assert (out.policy, out.v, out.omega) == ("hardcoded", *tuned)
-    assert tuned != create("hardcoded").act(_someone(i))  # the tuned gains, not the defaults
+    assert tuned != create("hardcoded").act(messages[i])  # the tuned gains, not the defaults
 
 
 @pytest.mark.parametrize(

@@ -3,7 +3,6 @@ fallback within the tick, shadow and promote."""
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -14,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from schemas.messages import Header, Track, Tracks
+from schemas.messages import Tracks
 from services.policy.base import Policy
 from services.policy.catalog import LoadError, Spec
 from services.policy.registry import create
@@ -26,37 +25,9 @@ from services.policy.switcher import (
     ValidationError,
 )
 from telesocial.config import ConfigError
+from tests.helpers import track_stream as stream
 
 torch.set_num_threads(1)
-
-
-def stream(n: int, seed: int = 0) -> list[Tracks]:
-    """Two people drifting around the robot, the first one the target."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(n):
-        tracks = []
-        for pid, (r0, p0) in enumerate(((1.6, 0.3), (2.4, -0.8)), start=1):
-            rho = r0 + 0.4 * math.sin(i / 9 + pid) + 0.02 * rng.standard_normal()
-            phi = p0 + 0.5 * math.cos(i / 13 + pid)
-            tracks.append(
-                Track(
-                    id=pid,
-                    rho=rho,
-                    phi=phi,
-                    rho_dot=0.0,
-                    phi_dot=0.0,
-                    x=rho * math.cos(phi),
-                    y=rho * math.sin(phi),
-                    vx=0.2 * math.cos(i / 5),
-                    vy=0.2 * math.sin(i / 7),
-                    confidence=0.9,
-                    age=i * 0.1,
-                    is_target=pid == 1,
-                )
-            )
-        out.append(Tracks(header=Header(stamp=0.1 * i, seq=i), tracks=tracks, target_id=1))
-    return out
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from telesocial.cli import main
-from telesocial.seed_sets import SeedSetError, TestLedger, pick, require, seed_set
+from telesocial.seed_sets import SeedSetError, TestLedger, require, seed_set
 
 
 def test_every_seed_has_one_set_and_past_seeds_keep_their_meaning() -> None:
@@ -21,8 +21,6 @@ def test_every_seed_has_one_set_and_past_seeds_keep_their_meaning() -> None:
     assert seed_set(9000) == "validation"
     with pytest.raises(SeedSetError):
         seed_set(-1)
-    assert [seed_set(pick("validation", i)) for i in range(3)] == ["validation"] * 3
-    assert pick("test", 2) == 5002 and pick("training", 100) == 1000
 
 
 def test_require_names_the_set_and_the_purpose() -> None:
